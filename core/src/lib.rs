@@ -1,0 +1,41 @@
+//! hcswarm's shared contracts; no I/O.
+//!
+//! - [`Calibration`], [`WheelSpeeds`], [`Twist`]: E-puck2 differential-drive kinematics.
+//! - [`Percept`] and [`encode_observation`]: the one observation encoder, layout
+//!   [`OBSERVATION_LAYOUT_VERSION`], and [`encode_global_state`] for the critic.
+//! - [`ObservationMsg`], [`ActionMsg`] and the other [`WireMessage`]s, and [`SwarmKeys`].
+//!
+//! ```
+//! use hcswarm_core::{Calibration, EncoderConfig, Percept, Task, encode_observation_vec};
+//!
+//! let config = EncoderConfig::new(0.8, 1.0, &Calibration::E_PUCK2);
+//! let obs = encode_observation_vec(Task::Rendezvous, &config, &Percept::default());
+//! assert_eq!(obs.len(), hcswarm_core::RENDEZVOUS_OBSERVATION_SIZE);
+//! ```
+
+pub mod geometry;
+pub mod keys;
+pub mod kinematics;
+pub mod messages;
+pub mod observation;
+pub mod percept;
+pub mod task;
+
+pub use geometry::{Pose2, RigidTransform, Vec2, wrap_angle};
+pub use keys::{InvalidChunk, RobotTopic, SwarmKeys};
+pub use kinematics::{
+    Calibration, DEFAULT_PROJECTION_DISTANCE_M, Twist, WheelSpeeds, action_to_twist,
+    planar_to_twist, twist_to_planar,
+};
+pub use messages::{
+    ActionMsg, ObservationMsg, PerceptMsg, RobotMode, StatusMsg, WIRE_VERSION, WheelCommandMsg,
+    WireError, WireMessage,
+};
+pub use observation::{
+    COMMON_OBSERVATION_SIZE, EncoderConfig, GlobalRobot, K_NEIGHBOURS, K_OBSTACLES,
+    NAVIGATION_OBSERVATION_SIZE, OBSERVATION_LAYOUT_VERSION, ObservationSizeMismatch,
+    PREDATOR_PREY_OBSERVATION_SIZE, RENDEZVOUS_OBSERVATION_SIZE, encode_global_state,
+    encode_observation, encode_observation_vec, global_state_size, observation_size,
+};
+pub use percept::{NeighbourPercept, ObstaclePercept, Percept, TargetPercept, TrackPercept};
+pub use task::{Task, UnknownTask};

@@ -1,0 +1,273 @@
+//! The batched environment for training: B environments of N robots in flat arrays.
+
+use crate::config::TaskConfig;
+use crate::env::{Env, StepOutcome};
+use hcswarm_core::observation_size;
+use rayon::prelude::*;
+use serde::{Deserialize, Serialize};
+
+/// Summary of a finished episode.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize)]
+pub struct EpisodeInfo {
+    /// Control steps the episode lasted ("steps to complete"; the limit when truncated).
+    pub steps: u32,
+    /// Whether the task was completed.
+    pub success: bool,
+    /// Robot-robot and robot-obstacle collisions over the episode.
+    pub collisions: u32,
+    /// Sum of the team reward.
+    pub episode_return: f32,
+}
+
+/// Environments stepped at or above this batch size run on rayon's pool.
+const PARALLEL_MIN_BATCH: usize = 16;
+
+/// `B` environments of one task stepped together, with automatic reset.
+///
+/// Arrays are row-major: `obs` is `[B, N, obs_dim]`, `state` `[B, state_dim]`, actions
+/// `[B, N, 2]`. After [`BatchedEnv::step`], an environment whose episode ended has been
+/// reset: `obs` and `state` hold the first observation of its next episode, while
+/// `final_obs` / `final_state` hold the last one of the finished episode (for bootstrapping
+/// truncated episodes) and `episode_info` its summary.
+pub struct BatchedEnv {
+    config: TaskConfig,
+    envs: Vec<Env>,
+    obs_dim: usize,
+    state_dim: usize,
+    obs: Vec<f32>,
+    state: Vec<f32>,
+    final_obs: Vec<f32>,
+    final_state: Vec<f32>,
+    outcomes: Vec<StepOutcome>,
+    infos: Vec<Option<EpisodeInfo>>,
+}
+
+impl BatchedEnv {
+    /// `batch` environments; environment `b` is seeded from `seed` and `b`, so a run is
+    /// reproducible for a seed whatever the thread count.
+    pub fn new(config: TaskConfig, batch: usize, seed: u64) -> Result<Self, crate::SimError> {
+        if batch == 0 {
+            return Err(crate::SimError::Config("batch must be at least 1".into()));
+        }
+        let envs = (0..batch)
+            .map(|b| Env::new(config.clone(), env_seed(seed, b)))
+            .collect::<Result<Vec<_>, _>>()?;
+        let obs_dim = observation_size(config.task);
+        let state_dim = envs[0].global_state_size();
+        let n = config.n_agents;
+        let mut this = Self {
+            envs,
+            obs_dim,
+            state_dim,
+            obs: vec![0.0; batch * n * obs_dim],
+            state: vec![0.0; batch * state_dim],
+            final_obs: vec![0.0; batch * n * obs_dim],
+            final_state: vec![0.0; batch * state_dim],
+            outcomes: vec![StepOutcome::default(); batch],
+            infos: vec![None; batch],
+            config,
+        };
+        this.observe_all();
+        Ok(this)
+    }
+
+    fn observe_all(&mut self) {
+        let n = self.config.n_agents;
+        for ((env, obs), state) in self
+            .envs
+            .iter_mut()
+            .zip(self.obs.chunks_exact_mut(n * self.obs_dim))
+            .zip(self.state.chunks_exact_mut(self.state_dim))
+        {
+            env.observe_into(obs);
+            env.global_state_into(state);
+        }
+    }
+
+    pub fn config(&self) -> &TaskConfig {
+        &self.config
+    }
+    pub fn batch_size(&self) -> usize {
+        self.envs.len()
+    }
+    pub fn n_agents(&self) -> usize {
+        self.config.n_agents
+    }
+    pub fn obs_dim(&self) -> usize {
+        self.obs_dim
+    }
+    pub fn state_dim(&self) -> usize {
+        self.state_dim
+    }
+    /// `[B, N, obs_dim]` observations.
+    pub fn obs(&self) -> &[f32] {
+        &self.obs
+    }
+    /// `[B, state_dim]` global states.
+    pub fn state(&self) -> &[f32] {
+        &self.state
+    }
+    /// `[B, N, obs_dim]` last observations of episodes that ended on the latest step.
+    pub fn final_obs(&self) -> &[f32] {
+        &self.final_obs
+    }
+    /// `[B, state_dim]` last global states of episodes that ended on the latest step.
+    pub fn final_state(&self) -> &[f32] {
+        &self.final_state
+    }
+    /// Per environment, what the latest step produced.
+    pub fn outcomes(&self) -> &[StepOutcome] {
+        &self.outcomes
+    }
+    /// Per environment, the summary of an episode that ended on the latest step.
+    pub fn episode_infos(&self) -> &[Option<EpisodeInfo>] {
+        &self.infos
+    }
+    /// The environments themselves (for rendering and inspection).
+    pub fn envs(&self) -> &[Env] {
+        &self.envs
+    }
+
+    /// Steps every environment with `actions` (`[B, N, 2]`, in [-1, 1]) and resets those
+    /// whose episode ended.
+    pub fn step(&mut self, actions: &[f32]) -> Result<(), crate::SimError> {
+        let n = self.config.n_agents;
+        let expected = self.envs.len() * n * 2;
+        if actions.len() != expected {
+            return Err(crate::SimError::ActionShape {
+                expected,
+                got: actions.len(),
+            });
+        }
+        let (od, sd) = (n * self.obs_dim, self.state_dim);
+        let parallel = self.envs.len() >= PARALLEL_MIN_BATCH;
+        let step_one = |(((((((env, act), obs), state), fobs), fstate), outcome), info): (
+            (((((( &mut Env, &[f32]), &mut [f32]), &mut [f32]), &mut [f32]), &mut [f32]), &mut StepOutcome),
+            &mut Option<EpisodeInfo>,
+        )| {
+            let (act, _) = act.as_chunks::<2>();
+            let out = env.step(act);
+            *outcome = out;
+            if out.terminated || out.truncated {
+                env.observe_into(fobs);
+                env.global_state_into(fstate);
+                *info = Some(EpisodeInfo {
+                    steps: out.episode_step,
+                    success: out.terminated,
+                    collisions: env.episode_collisions(),
+                    episode_return: env.episode_return(),
+                });
+                env.reset();
+            } else {
+                *info = None;
+            }
+            env.observe_into(obs);
+            env.global_state_into(state);
+        };
+        if !parallel {
+            // Small batches: thread hand-off costs more than the work.
+            let work = self
+                .envs
+                .iter_mut()
+                .zip(actions.chunks(n * 2))
+                .zip(self.obs.chunks_mut(od))
+                .zip(self.state.chunks_mut(sd))
+                .zip(self.final_obs.chunks_mut(od))
+                .zip(self.final_state.chunks_mut(sd))
+                .zip(self.outcomes.iter_mut())
+                .zip(self.infos.iter_mut());
+            work.for_each(step_one);
+            return Ok(());
+        }
+        let work = self
+            .envs
+            .par_iter_mut()
+            .zip(actions.par_chunks(n * 2))
+            .zip(self.obs.par_chunks_mut(od))
+            .zip(self.state.par_chunks_mut(sd))
+            .zip(self.final_obs.par_chunks_mut(od))
+            .zip(self.final_state.par_chunks_mut(sd))
+            .zip(self.outcomes.par_iter_mut())
+            .zip(self.infos.par_iter_mut());
+        work.with_min_len(8).for_each(step_one);
+        Ok(())
+    }
+}
+
+/// Seed of environment `index` of a batch seeded with `seed` (SplitMix64 of both).
+pub fn env_seed(seed: u64, index: usize) -> u64 {
+    let mut z = seed ^ (index as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15);
+    z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+    z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+    z ^ (z >> 31)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use hcswarm_core::Task;
+
+    fn rollout(seed: u64, batch: usize) -> Vec<f32> {
+        let mut env = BatchedEnv::new(TaskConfig::new(Task::PredatorPrey, 5), batch, seed).unwrap();
+        let mut trace = Vec::new();
+        for t in 0..60 {
+            let actions: Vec<f32> = (0..batch * 5 * 2)
+                .map(|i| (((i * 7 + t * 13) % 17) as f32 / 8.0) - 1.0)
+                .collect();
+            env.step(&actions).unwrap();
+            trace.extend_from_slice(env.obs());
+            trace.extend(env.outcomes().iter().map(|o| o.reward));
+        }
+        trace
+    }
+
+    #[test]
+    fn same_seed_same_trajectory_bit_for_bit() {
+        let a = rollout(42, 32);
+        let b = rollout(42, 32);
+        assert_eq!(a.len(), b.len());
+        assert!(a.iter().zip(&b).all(|(x, y)| x.to_bits() == y.to_bits()));
+        let c = rollout(43, 32);
+        assert!(a.iter().zip(&c).any(|(x, y)| x.to_bits() != y.to_bits()));
+        // Sequential (small batch) and parallel paths agree for the shared environments.
+        let small = rollout(42, 1);
+        let big = rollout(42, 32);
+        let per_step_big = 32 * 5 * 31 + 32;
+        let per_step_small = 5 * 31 + 1;
+        for t in 0..60 {
+            let s = &small[t * per_step_small..t * per_step_small + 5 * 31];
+            let g = &big[t * per_step_big..t * per_step_big + 5 * 31];
+            assert_eq!(s, g, "step {t}");
+        }
+    }
+
+    #[test]
+    fn auto_reset_reports_the_finished_episode() {
+        let mut c = TaskConfig::new(Task::Rendezvous, 3);
+        c.episode_limit = 10;
+        let mut env = BatchedEnv::new(c, 4, 1).unwrap();
+        let zeros = vec![0.0; 4 * 3 * 2];
+        for _ in 0..9 {
+            env.step(&zeros).unwrap();
+            assert!(env.episode_infos().iter().all(Option::is_none));
+        }
+        let before = env.obs().to_vec();
+        env.step(&zeros).unwrap();
+        for info in env.episode_infos() {
+            let info = info.expect("every episode hit the limit");
+            assert_eq!(info.steps, 10);
+            assert!(!info.success);
+        }
+        assert!(env.outcomes().iter().all(|o| o.truncated));
+        // The final observation is the old episode's; the current one is a fresh start.
+        assert_eq!(env.final_obs(), &before[..]);
+        assert_ne!(env.obs(), &before[..]);
+    }
+
+    #[test]
+    fn wrong_action_shape_is_an_error() {
+        let mut env = BatchedEnv::new(TaskConfig::new(Task::Navigation, 3), 2, 0).unwrap();
+        let err = env.step(&[0.0; 5]).unwrap_err();
+        assert!(err.to_string().contains("12"), "{err}");
+    }
+}

@@ -1,0 +1,331 @@
+//! The physical world of one environment: arena, static obstacles and differential-drive
+//! robots, integrated with sub-steps, with collisions detected, counted and resolved.
+
+use hcswarm_core::{Calibration, Pose2, Twist, Vec2, WheelSpeeds, wrap_angle};
+use serde::{Deserialize, Serialize};
+
+/// A static obstacle.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+pub enum Obstacle {
+    Circle { centre: Vec2, radius: f32 },
+    /// An axis-aligned box.
+    Box { centre: Vec2, half_extents: Vec2 },
+}
+
+impl Obstacle {
+    /// The point of the obstacle's boundary closest to `p` (for a point inside: `p` itself
+    /// pushed to the nearest face for boxes, radially for circles).
+    pub fn nearest_point(&self, p: Vec2) -> Vec2 {
+        match *self {
+            Obstacle::Circle { centre, radius } => {
+                let d = p - centre;
+                let n = d.norm();
+                if n < 1e-9 {
+                    centre + Vec2::new(radius, 0.0)
+                } else {
+                    centre + d * (radius / n)
+                }
+            }
+            Obstacle::Box {
+                centre,
+                half_extents,
+            } => {
+                let d = p - centre;
+                let clamped = Vec2::new(
+                    d.x.clamp(-half_extents.x, half_extents.x),
+                    d.y.clamp(-half_extents.y, half_extents.y),
+                );
+                if clamped != d {
+                    return centre + clamped;
+                }
+                // Inside: move to the nearest face.
+                let gap_x = half_extents.x - d.x.abs();
+                let gap_y = half_extents.y - d.y.abs();
+                if gap_x < gap_y {
+                    centre + Vec2::new(half_extents.x.copysign(d.x), d.y)
+                } else {
+                    centre + Vec2::new(d.x, half_extents.y.copysign(d.y))
+                }
+            }
+        }
+    }
+
+    /// Whether `p` lies inside the obstacle.
+    pub fn contains(&self, p: Vec2) -> bool {
+        match *self {
+            Obstacle::Circle { centre, radius } => (p - centre).norm_squared() < radius * radius,
+            Obstacle::Box {
+                centre,
+                half_extents,
+            } => {
+                let d = p - centre;
+                d.x.abs() < half_extents.x && d.y.abs() < half_extents.y
+            }
+        }
+    }
+
+    /// Signed distance from `p` to the obstacle's boundary (negative inside).
+    pub fn signed_distance(&self, p: Vec2) -> f32 {
+        let d = (self.nearest_point(p) - p).norm();
+        if self.contains(p) { -d } else { d }
+    }
+}
+
+/// One simulated robot.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize)]
+pub struct RobotBody {
+    pub pose: Pose2,
+    /// The twist the robot moved with during the last control step.
+    pub twist: Twist,
+}
+
+impl RobotBody {
+    /// World-frame velocity of the axle centre.
+    pub fn velocity(&self) -> Vec2 {
+        self.pose.forward() * self.twist.v
+    }
+}
+
+/// Contacts counted during one control step.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+pub struct Contacts {
+    /// Pairs of robots that touched at any sub-step.
+    pub robot_robot: u32,
+    /// (robot, obstacle) pairs that touched at any sub-step.
+    pub robot_obstacle: u32,
+    /// Robots that touched an arena wall (not a collision: walls only stop robots).
+    pub robot_wall: u32,
+}
+
+/// Arena, obstacles and robots of one environment.
+#[derive(Clone, Debug, PartialEq)]
+pub struct World {
+    /// Half the side of the square arena centred on the origin.
+    pub half_extent: f32,
+    pub obstacles: Vec<Obstacle>,
+    pub robots: Vec<RobotBody>,
+    pub calibration: Calibration,
+    // Contact flags of the current control step, one bit per pair, reused between steps.
+    pair_flags: Vec<u64>,
+    obstacle_flags: Vec<u64>,
+    wall_flags: u64,
+}
+
+fn set_bit(flags: &mut [u64], i: usize) {
+    flags[i / 64] |= 1 << (i % 64);
+}
+
+fn count_bits(flags: &[u64]) -> u32 {
+    flags.iter().map(|f| f.count_ones()).sum()
+}
+
+impl World {
+    /// An empty arena of the given half-extent.
+    pub fn new(half_extent: f32, calibration: Calibration) -> Self {
+        Self {
+            half_extent,
+            obstacles: Vec::new(),
+            robots: Vec::new(),
+            calibration,
+            pair_flags: Vec::new(),
+            obstacle_flags: Vec::new(),
+            wall_flags: 0,
+        }
+    }
+
+    /// The arena boundary point closest to `p`.
+    pub fn nearest_wall_point(&self, p: Vec2) -> Vec2 {
+        let h = self.half_extent;
+        let gaps = [h - p.x, p.x + h, h - p.y, p.y + h];
+        let (side, _) = gaps
+            .iter()
+            .enumerate()
+            .fold((0, f32::INFINITY), |best, (i, &g)| if g < best.1 { (i, g) } else { best });
+        match side {
+            0 => Vec2::new(h, p.y),
+            1 => Vec2::new(-h, p.y),
+            2 => Vec2::new(p.x, h),
+            _ => Vec2::new(p.x, -h),
+        }
+    }
+
+    /// Advances the world by `dt` seconds in `substeps` steps with the given wheel speeds
+    /// (one per robot, steps/s, saturated by the caller) and returns the contacts seen.
+    pub fn step(&mut self, wheels: &[WheelSpeeds], dt: f32, substeps: u32) -> Contacts {
+        assert_eq!(wheels.len(), self.robots.len(), "one wheel command per robot");
+        let n = self.robots.len();
+        let pairs = n * n.saturating_sub(1) / 2;
+        self.pair_flags.clear();
+        self.pair_flags.resize(pairs.div_ceil(64), 0);
+        self.obstacle_flags.clear();
+        self.obstacle_flags
+            .resize((n * self.obstacles.len()).div_ceil(64), 0);
+        self.wall_flags = 0;
+
+        for (robot, &w) in self.robots.iter_mut().zip(wheels) {
+            robot.twist = self.calibration.wheels_to_twist(w);
+        }
+        let h = dt / substeps as f32;
+        for _ in 0..substeps {
+            for robot in &mut self.robots {
+                let Twist { v, w } = robot.twist;
+                // Midpoint rule: exact for straight lines, second order on arcs.
+                let mid = robot.pose.heading + 0.5 * w * h;
+                let (s, c) = mid.sin_cos();
+                robot.pose.position.x += v * h * c;
+                robot.pose.position.y += v * h * s;
+                robot.pose.heading = wrap_angle(robot.pose.heading + w * h);
+            }
+            self.resolve_contacts();
+        }
+        Contacts {
+            robot_robot: count_bits(&self.pair_flags),
+            robot_obstacle: count_bits(&self.obstacle_flags),
+            robot_wall: self.wall_flags.count_ones(),
+        }
+    }
+
+    /// Separates overlapping bodies and flags the contacts.
+    fn resolve_contacts(&mut self) {
+        let r = self.calibration.body_radius_m;
+        let n = self.robots.len();
+        let min_d = 2.0 * r;
+        let mut pair = 0;
+        for i in 0..n {
+            for j in i + 1..n {
+                let d = self.robots[j].pose.position - self.robots[i].pose.position;
+                let d2 = d.norm_squared();
+                if d2 < min_d * min_d {
+                    set_bit(&mut self.pair_flags, pair);
+                    let dist = d2.sqrt();
+                    let normal = if dist > 1e-9 {
+                        d * (1.0 / dist)
+                    } else {
+                        Vec2::new(1.0, 0.0)
+                    };
+                    let push = normal * (0.5 * (min_d - dist));
+                    self.robots[i].pose.position -= push;
+                    self.robots[j].pose.position += push;
+                }
+                pair += 1;
+            }
+        }
+        let n_obstacles = self.obstacles.len();
+        for (i, robot) in self.robots.iter_mut().enumerate() {
+            let p = &mut robot.pose.position;
+            for (k, o) in self.obstacles.iter().enumerate() {
+                let q = o.nearest_point(*p);
+                let inside = o.contains(*p);
+                let d = *p - q;
+                let dist = d.norm();
+                if inside || dist < r {
+                    set_bit(&mut self.obstacle_flags, i * n_obstacles + k);
+                    let normal = if dist < 1e-9 {
+                        Vec2::new(1.0, 0.0)
+                    } else if inside {
+                        -d * (1.0 / dist)
+                    } else {
+                        d * (1.0 / dist)
+                    };
+                    *p = q + normal * r;
+                }
+            }
+            let limit = self.half_extent - r;
+            if p.x.abs() > limit || p.y.abs() > limit {
+                if i < 64 {
+                    self.wall_flags |= 1 << i;
+                }
+                p.x = p.x.clamp(-limit, limit);
+                p.y = p.y.clamp(-limit, limit);
+            }
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn world_with(poses: &[Pose2]) -> World {
+        let mut w = World::new(1.0, Calibration::E_PUCK2);
+        w.robots = poses.iter().map(|&pose| RobotBody { pose, twist: Twist::default() }).collect();
+        w
+    }
+
+    #[test]
+    fn straight_drive_covers_v_times_t() {
+        let mut w = world_with(&[Pose2::new(0.0, 0.0, 0.0)]);
+        let wheels = [WheelSpeeds { left: 500.0, right: 500.0 }];
+        for _ in 0..10 {
+            w.step(&wheels, 0.1, 4);
+        }
+        let expected = 0.5 * Calibration::E_PUCK2.top_speed() * 1.0;
+        assert!((w.robots[0].pose.position.x - expected).abs() < 1e-4);
+        assert!(w.robots[0].pose.position.y.abs() < 1e-6);
+    }
+
+    #[test]
+    fn arc_stays_on_its_circle() {
+        let c = Calibration::E_PUCK2;
+        let wheels = [WheelSpeeds { left: 300.0, right: 700.0 }];
+        let t = c.wheels_to_twist(wheels[0]);
+        let radius = t.v / t.w;
+        let mut w = world_with(&[Pose2::new(0.0, -radius, 0.0)]);
+        // Centre of the arc is the origin; integrate 3 s.
+        for _ in 0..30 {
+            w.step(&wheels, 0.1, 4);
+        }
+        let p = w.robots[0].pose.position;
+        assert!((p.norm() - radius).abs() < 1e-3, "{} vs {radius}", p.norm());
+        let expected_heading = wrap_angle(t.w * 3.0);
+        assert!((wrap_angle(w.robots[0].pose.heading - expected_heading)).abs() < 1e-3);
+    }
+
+    #[test]
+    fn head_on_robots_collide_once_per_step_and_separate() {
+        let mut w = world_with(&[Pose2::new(-0.045, 0.0, 0.0), Pose2::new(0.045, 0.0, std::f32::consts::PI)]);
+        let wheels = [WheelSpeeds { left: 1000.0, right: 1000.0 }; 2];
+        let c = w.step(&wheels, 0.1, 4);
+        assert_eq!(c.robot_robot, 1);
+        let d = (w.robots[0].pose.position - w.robots[1].pose.position).norm();
+        assert!(d >= 2.0 * 0.037 - 1e-5, "overlap left: {d}");
+        // Far apart: no contact.
+        let mut far = world_with(&[Pose2::new(-0.5, 0.0, 0.0), Pose2::new(0.5, 0.0, 0.0)]);
+        assert_eq!(far.step(&wheels, 0.1, 4).robot_robot, 0);
+    }
+
+    #[test]
+    fn obstacles_and_walls_stop_robots() {
+        let mut w = world_with(&[Pose2::new(-0.3, 0.0, 0.0), Pose2::new(0.9, 0.5, 0.0)]);
+        w.obstacles.push(Obstacle::Circle { centre: Vec2::new(0.0, 0.0), radius: 0.2 });
+        let wheels = [WheelSpeeds { left: 1000.0, right: 1000.0 }; 2];
+        let mut hits = 0;
+        let mut walls = 0;
+        for _ in 0..20 {
+            let c = w.step(&wheels, 0.1, 4);
+            hits += c.robot_obstacle;
+            walls += c.robot_wall;
+        }
+        assert!(hits > 0 && walls > 0);
+        let p = w.robots[0].pose.position;
+        assert!(p.norm() >= 0.2 + 0.037 - 1e-4, "robot inside obstacle: {p:?}");
+        assert!(w.robots[1].pose.position.x <= 1.0 - 0.037 + 1e-6);
+    }
+
+    #[test]
+    fn box_nearest_point_and_containment() {
+        let b = Obstacle::Box { centre: Vec2::new(1.0, 0.0), half_extents: Vec2::new(0.2, 0.1) };
+        assert_eq!(b.nearest_point(Vec2::new(0.0, 0.0)), Vec2::new(0.8, 0.0));
+        assert_eq!(b.nearest_point(Vec2::new(1.5, 0.5)), Vec2::new(1.2, 0.1));
+        assert!(b.contains(Vec2::new(1.05, 0.02)));
+        assert_eq!(b.nearest_point(Vec2::new(1.05, 0.08)), Vec2::new(1.05, 0.1));
+        assert!(b.signed_distance(Vec2::new(1.05, 0.08)) < 0.0);
+    }
+
+    #[test]
+    fn nearest_wall_point_picks_the_closest_side() {
+        let w = World::new(1.0, Calibration::E_PUCK2);
+        assert_eq!(w.nearest_wall_point(Vec2::new(0.9, 0.2)), Vec2::new(1.0, 0.2));
+        assert_eq!(w.nearest_wall_point(Vec2::new(0.1, -0.7)), Vec2::new(0.1, -1.0));
+    }
+}

@@ -151,6 +151,16 @@ impl Pose2 {
 /// Wraps an angle to (-pi, pi].
 pub fn wrap_angle(theta: f32) -> f32 {
     use std::f32::consts::{PI, TAU};
+    // Fast path for the common case of a small step past the boundary.
+    if theta > -PI && theta <= PI {
+        return theta;
+    }
+    if theta > PI && theta <= PI + TAU {
+        return theta - TAU;
+    }
+    if theta <= -PI && theta > -PI - TAU {
+        return theta + TAU;
+    }
     let mut t = theta % TAU;
     if t > PI {
         t -= TAU;

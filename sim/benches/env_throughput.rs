@@ -39,7 +39,10 @@ fn main() {
                     steps += 10;
                 }
                 let rate = (steps * b as u64) as f64 / start.elapsed().as_secs_f64();
-                println!("| {task} | {n} | {b} | {rate:.3e} | {:.3e} |", rate * n as f64);
+                println!(
+                    "| {task} | {n} | {b} | {rate:.3e} | {:.3e} |",
+                    rate * n as f64
+                );
             }
         }
     }

@@ -20,7 +20,7 @@ pub struct EpisodeInfo {
 }
 
 /// Environments stepped at or above this batch size run on rayon's pool.
-const PARALLEL_MIN_BATCH: usize = 16;
+const PARALLEL_MIN_BATCH: usize = 128;
 
 /// `B` environments of one task stepped together, with automatic reset.
 ///
@@ -141,8 +141,19 @@ impl BatchedEnv {
         }
         let (od, sd) = (n * self.obs_dim, self.state_dim);
         let parallel = self.envs.len() >= PARALLEL_MIN_BATCH;
+        let chunk = self
+            .envs
+            .len()
+            .div_ceil(2 * rayon::current_num_threads())
+            .max(1);
         let step_one = |(((((((env, act), obs), state), fobs), fstate), outcome), info): (
-            (((((( &mut Env, &[f32]), &mut [f32]), &mut [f32]), &mut [f32]), &mut [f32]), &mut StepOutcome),
+            (
+                (
+                    ((((&mut Env, &[f32]), &mut [f32]), &mut [f32]), &mut [f32]),
+                    &mut [f32],
+                ),
+                &mut StepOutcome,
+            ),
             &mut Option<EpisodeInfo>,
         )| {
             let (act, _) = act.as_chunks::<2>();
@@ -189,7 +200,8 @@ impl BatchedEnv {
             .zip(self.final_state.par_chunks_mut(sd))
             .zip(self.outcomes.par_iter_mut())
             .zip(self.infos.par_iter_mut());
-        work.with_min_len(8).for_each(step_one);
+        // Two chunks per thread: enough to balance, few enough to keep hand-offs rare.
+        work.with_min_len(chunk).for_each(step_one);
         Ok(())
     }
 }
@@ -223,16 +235,20 @@ mod tests {
 
     #[test]
     fn same_seed_same_trajectory_bit_for_bit() {
-        let a = rollout(42, 32);
-        let b = rollout(42, 32);
+        assert!(
+            160 >= PARALLEL_MIN_BATCH,
+            "the test must cover the parallel path"
+        );
+        let a = rollout(42, 160);
+        let b = rollout(42, 160);
         assert_eq!(a.len(), b.len());
         assert!(a.iter().zip(&b).all(|(x, y)| x.to_bits() == y.to_bits()));
-        let c = rollout(43, 32);
+        let c = rollout(43, 160);
         assert!(a.iter().zip(&c).any(|(x, y)| x.to_bits() != y.to_bits()));
         // Sequential (small batch) and parallel paths agree for the shared environments.
         let small = rollout(42, 1);
-        let big = rollout(42, 32);
-        let per_step_big = 32 * 5 * 31 + 32;
+        let big = rollout(42, 160);
+        let per_step_big = 160 * 5 * 31 + 160;
         let per_step_small = 5 * 31 + 1;
         for t in 0..60 {
             let s = &small[t * per_step_small..t * per_step_small + 5 * 31];

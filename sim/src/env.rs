@@ -27,7 +27,7 @@
 use crate::config::{TaskConfig, rewards};
 use crate::world::{Contacts, Obstacle, RobotBody, World};
 use hcswarm_core::{
-    GlobalRobot, NeighbourPercept, ObstaclePercept, Percept, Pose2, Task, TargetPercept,
+    GlobalRobot, NeighbourPercept, ObstaclePercept, Percept, Pose2, TargetPercept, Task,
     TrackPercept, Twist, Vec2, WheelSpeeds, encode_global_state, encode_observation,
     global_state_size, observation_size,
 };
@@ -73,6 +73,8 @@ pub struct Env {
     wheels: Vec<WheelSpeeds>,
     percept: Percept,
     globals: Vec<GlobalRobot>,
+    /// World velocity of every robot, refreshed by `observe_into`.
+    velocities: Vec<Vec2>,
     /// Collisions (robot pairs + robot-obstacle contacts) in the current episode.
     episode_collisions: u32,
     episode_return: f32,
@@ -109,6 +111,7 @@ impl Env {
             wheels: vec![WheelSpeeds::STOP; n],
             percept: Percept::default(),
             globals: vec![GlobalRobot::default(); n],
+            velocities: vec![Vec2::ZERO; n],
             episode_collisions: 0,
             episode_return: 0.0,
         };
@@ -152,7 +155,10 @@ impl Env {
         let a = self.config.arena_half_extent_m;
         let n = self.config.n_agents;
         let (lo, hi) = match self.config.task {
-            Task::Navigation => (Vec2::new(-0.8 * a, -0.95 * a), Vec2::new(0.8 * a, -0.55 * a)),
+            Task::Navigation => (
+                Vec2::new(-0.8 * a, -0.95 * a),
+                Vec2::new(0.8 * a, -0.55 * a),
+            ),
             _ => (Vec2::new(-0.9 * a, -0.9 * a), Vec2::new(0.9 * a, 0.9 * a)),
         };
         let min_sep = 0.15_f32.min(0.9 * ((hi.x - lo.x) * (hi.y - lo.y) / n as f32).sqrt());
@@ -164,7 +170,11 @@ impl Env {
                     self.rng.random_range(lo.x..hi.x),
                     self.rng.random_range(lo.y..hi.y),
                 );
-                let sep = if attempt < 500 { min_sep } else { 2.2 * self.config.calibration.body_radius_m };
+                let sep = if attempt < 500 {
+                    min_sep
+                } else {
+                    2.2 * self.config.calibration.body_radius_m
+                };
                 if placed.iter().all(|q| (*q - p).norm() >= sep) {
                     break;
                 }
@@ -313,7 +323,11 @@ impl Env {
         match self.config.task {
             Task::Rendezvous => {
                 let c = self.centroid();
-                robots.iter().map(|r| (r.pose.position - c).norm()).sum::<f32>() / robots.len() as f32
+                robots
+                    .iter()
+                    .map(|r| (r.pose.position - c).norm())
+                    .sum::<f32>()
+                    / robots.len() as f32
             }
             Task::Navigation => {
                 let t = self.target.expect("navigation has a target");
@@ -348,7 +362,10 @@ impl Env {
             Task::Rendezvous => {
                 let c = self.centroid();
                 let r = self.config.gather_radius_m();
-                self.world.robots.iter().all(|b| (b.pose.position - c).norm() <= r)
+                self.world
+                    .robots
+                    .iter()
+                    .all(|b| (b.pose.position - c).norm() <= r)
             }
             Task::Navigation => {
                 let t = self.target.expect("navigation has a target");
@@ -363,6 +380,15 @@ impl Env {
 
     /// Fills `out` with robot `agent`'s percept, reusing its allocations.
     pub fn percept_into(&self, agent: usize, out: &mut Percept) {
+        self.percept_with_velocities(agent, out, |j| self.world.robots[j].velocity());
+    }
+
+    fn percept_with_velocities(
+        &self,
+        agent: usize,
+        out: &mut Percept,
+        velocity: impl Fn(usize) -> Vec2,
+    ) {
         out.clear();
         let me = &self.world.robots[agent];
         out.pose = me.pose;
@@ -372,7 +398,7 @@ impl Env {
             if j != agent && (other.pose.position - me.pose.position).norm_squared() <= r2 {
                 out.neighbours.push(NeighbourPercept {
                     pose: other.pose,
-                    velocity: other.velocity(),
+                    velocity: velocity(j),
                 });
             }
         }
@@ -405,14 +431,24 @@ impl Env {
     pub fn observe_into(&mut self, out: &mut [f32]) {
         let task = self.config.task;
         let dim = observation_size(task);
-        assert_eq!(out.len(), dim * self.config.n_agents, "observation buffer size");
+        assert_eq!(
+            out.len(),
+            dim * self.config.n_agents,
+            "observation buffer size"
+        );
         let encoder = self.config.encoder();
         let mut percept = std::mem::take(&mut self.percept);
+        let mut velocities = std::mem::take(&mut self.velocities);
+        for (v, r) in velocities.iter_mut().zip(&self.world.robots) {
+            *v = r.velocity();
+        }
         for (agent, chunk) in out.chunks_exact_mut(dim).enumerate() {
-            self.percept_into(agent, &mut percept);
-            encode_observation(task, &encoder, &percept, chunk).expect("chunk sized from the layout");
+            self.percept_with_velocities(agent, &mut percept, |j| velocities[j]);
+            encode_observation(task, &encoder, &percept, chunk)
+                .expect("chunk sized from the layout");
         }
         self.percept = percept;
+        self.velocities = velocities;
     }
 
     /// Size of one global state for this environment.
@@ -477,9 +513,17 @@ mod tests {
     #[test]
     fn rendezvous_completion_on_hand_built_scenes() {
         let mut e = env(Task::Rendezvous, 3);
-        e.set_robots(&[Pose2::new(0.0, 0.0, 0.0), Pose2::new(0.1, 0.0, 0.0), Pose2::new(0.05, 0.1, 0.0)]);
+        e.set_robots(&[
+            Pose2::new(0.0, 0.0, 0.0),
+            Pose2::new(0.1, 0.0, 0.0),
+            Pose2::new(0.05, 0.1, 0.0),
+        ]);
         assert!(e.completed());
-        e.set_robots(&[Pose2::new(0.0, 0.0, 0.0), Pose2::new(0.1, 0.0, 0.0), Pose2::new(0.6, 0.1, 0.0)]);
+        e.set_robots(&[
+            Pose2::new(0.0, 0.0, 0.0),
+            Pose2::new(0.1, 0.0, 0.0),
+            Pose2::new(0.6, 0.1, 0.0),
+        ]);
         assert!(!e.completed());
         let out = e.step(&[[0.0, 0.0]; 3]);
         assert!(!out.terminated && !out.truncated);
@@ -502,7 +546,11 @@ mod tests {
     #[test]
     fn predator_prey_capture() {
         let mut e = env(Task::PredatorPrey, 3);
-        e.set_robots(&[Pose2::new(0.0, 0.0, 0.0), Pose2::new(-0.8, 0.8, 0.0), Pose2::new(0.8, -0.8, 0.0)]);
+        e.set_robots(&[
+            Pose2::new(0.0, 0.0, 0.0),
+            Pose2::new(-0.8, 0.8, 0.0),
+            Pose2::new(0.8, -0.8, 0.0),
+        ]);
         e.set_prey(Vec2::new(0.07, 0.0));
         assert!(e.completed());
         e.set_prey(Vec2::new(0.5, 0.0));
@@ -519,7 +567,11 @@ mod tests {
         };
         // Two robots facing each other 8 cm apart (centres) touch within one step; the
         // third stands far away.
-        e.set_robots(&[Pose2::new(-0.03, 0.5, 0.0), Pose2::new(0.05, 0.5, PI), Pose2::new(0.8, -0.8, 0.0)]);
+        e.set_robots(&[
+            Pose2::new(-0.03, 0.5, 0.0),
+            Pose2::new(0.05, 0.5, PI),
+            Pose2::new(0.8, -0.8, 0.0),
+        ]);
         let before = mean_to_centroid(&e);
         let out = e.step(&[[1.0, 0.0], [1.0, 0.0], [0.0, 0.0]]);
         assert_eq!(out.contacts.robot_robot, 1);
@@ -528,7 +580,11 @@ mod tests {
         let expected = rewards::PROGRESS * (before - mean_to_centroid(&e))
             - rewards::STEP_COST
             - rewards::ROBOT_COLLISION;
-        assert!((out.reward - expected).abs() < 1e-4, "{} vs {expected}", out.reward);
+        assert!(
+            (out.reward - expected).abs() < 1e-4,
+            "{} vs {expected}",
+            out.reward
+        );
         let mut apart = env(Task::Rendezvous, 2);
         apart.set_robots(&[Pose2::new(-0.5, 0.5, PI), Pose2::new(0.5, 0.5, 0.0)]);
         let calm = apart.step(&[[1.0, 0.0], [1.0, 0.0]]);
@@ -562,9 +618,19 @@ mod tests {
     #[test]
     fn invalid_configs_are_refused() {
         let mut c = TaskConfig::new(Task::Rendezvous, 0);
-        assert!(Env::new(c.clone(), 0).unwrap_err().to_string().contains("n_agents"));
+        assert!(
+            Env::new(c.clone(), 0)
+                .unwrap_err()
+                .to_string()
+                .contains("n_agents")
+        );
         c.n_agents = 3;
         c.control_period_s = f32::NAN;
-        assert!(Env::new(c, 0).unwrap_err().to_string().contains("control_period_s"));
+        assert!(
+            Env::new(c, 0)
+                .unwrap_err()
+                .to_string()
+                .contains("control_period_s")
+        );
     }
 }

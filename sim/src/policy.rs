@@ -91,7 +91,10 @@ impl TeamPolicy for HeuristicPolicy {
             let half = (p.nearest_wall_point - p.arena_centre).norm().max(0.5);
             let goal = match input.task {
                 Task::Rendezvous => {
-                    let sum = p.neighbours.iter().fold(p.pose.position, |s, n| s + n.pose.position);
+                    let sum = p
+                        .neighbours
+                        .iter()
+                        .fold(p.pose.position, |s, n| s + n.pose.position);
                     let local = sum * (1.0 / (p.neighbours.len() + 1) as f32);
                     (local + p.arena_centre) * 0.5
                 }
@@ -104,7 +107,8 @@ impl TeamPolicy for HeuristicPolicy {
                     if let Some(prey) = p.prey {
                         self.last_seen[i] = Some(prey.position);
                         prey.position + prey.velocity * 0.5
-                    } else if let Some(seen) = self.last_seen[i].filter(|s| (*s - me).norm() > 0.05) {
+                    } else if let Some(seen) = self.last_seen[i].filter(|s| (*s - me).norm() > 0.05)
+                    {
                         seen
                     } else {
                         self.last_seen[i] = None;
@@ -151,7 +155,10 @@ impl TeamPolicy for RandomPolicy {
 
     fn act(&mut self, _input: &PolicyInput<'_>, actions: &mut [[f32; 2]]) {
         for a in actions {
-            *a = [self.rng.random_range(-1.0..=1.0), self.rng.random_range(-1.0..=1.0)];
+            *a = [
+                self.rng.random_range(-1.0..=1.0),
+                self.rng.random_range(-1.0..=1.0),
+            ];
         }
     }
 }

@@ -4,7 +4,7 @@
 
 use crate::env::Env;
 use crate::world::Obstacle;
-use hcswarm_core::{Pose2, Task, TargetPercept, Vec2};
+use hcswarm_core::{Pose2, TargetPercept, Task, Vec2};
 use std::fmt::Write;
 use tiny_skia::{FillRule, Paint, PathBuilder, Pixmap, Stroke, Transform};
 
@@ -78,14 +78,24 @@ impl Recording {
         let _ = write!(
             out,
             r##"<svg xmlns="http://www.w3.org/2000/svg" viewBox="{} {} {} {}" width="600" height="600">"##,
-            -h, -h, 2.0 * h, 2.0 * h
+            -h,
+            -h,
+            2.0 * h,
+            2.0 * h
         );
         // World y points up; SVG y points down.
-        let _ = write!(out, r##"<g transform="scale(1,-1)" stroke-width="{}">"##, 0.004 * h);
+        let _ = write!(
+            out,
+            r##"<g transform="scale(1,-1)" stroke-width="{}">"##,
+            0.004 * h
+        );
         let _ = write!(
             out,
             r##"<rect x="{}" y="{}" width="{}" height="{}" fill="#f7f7f2" stroke="#333"/>"##,
-            -h, -h, 2.0 * h, 2.0 * h
+            -h,
+            -h,
+            2.0 * h,
+            2.0 * h
         );
         if let Some(t) = self.target {
             let _ = write!(
@@ -103,7 +113,10 @@ impl Recording {
                         centre.x, centre.y, radius
                     );
                 }
-                Obstacle::Box { centre, half_extents } => {
+                Obstacle::Box {
+                    centre,
+                    half_extents,
+                } => {
                     let _ = write!(
                         out,
                         r##"<rect x="{}" y="{}" width="{}" height="{}" fill="#555"/>"##,
@@ -169,7 +182,10 @@ impl Recording {
         let n = last.robots.len();
         for i in 0..n {
             let (cr, cg, cb) = colour(i);
-            let _ = write!(out, r##"<polyline fill="none" stroke="rgb({cr},{cg},{cb})" points=""##);
+            let _ = write!(
+                out,
+                r##"<polyline fill="none" stroke="rgb({cr},{cg},{cb})" points=""##
+            );
             for f in &self.frames {
                 let p = f.robots[i].position;
                 let _ = write!(out, "{},{} ", p.x, p.y);
@@ -177,7 +193,9 @@ impl Recording {
             out.push_str(r##""/>"##);
         }
         if last.prey.is_some() {
-            out.push_str(r##"<polyline fill="none" stroke="#e53935" stroke-dasharray="0.02" points=""##);
+            out.push_str(
+                r##"<polyline fill="none" stroke="#e53935" stroke-dasharray="0.02" points=""##,
+            );
             for p in self.frames.iter().filter_map(|f| f.prey) {
                 let _ = write!(out, "{},{} ", p.x, p.y);
             }
@@ -213,8 +231,13 @@ impl Recording {
         paint.set_color_rgba8(85, 85, 85, 255);
         for o in &self.obstacles {
             match *o {
-                Obstacle::Circle { centre, radius } => fill_circle(&mut pixmap, &paint, centre, radius),
-                Obstacle::Box { centre, half_extents } => {
+                Obstacle::Circle { centre, radius } => {
+                    fill_circle(&mut pixmap, &paint, centre, radius)
+                }
+                Obstacle::Box {
+                    centre,
+                    half_extents,
+                } => {
                     if let Some(rect) = tiny_skia::Rect::from_xywh(
                         centre.x - half_extents.x,
                         centre.y - half_extents.y,

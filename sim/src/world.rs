@@ -7,9 +7,15 @@ use serde::{Deserialize, Serialize};
 /// A static obstacle.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
 pub enum Obstacle {
-    Circle { centre: Vec2, radius: f32 },
+    Circle {
+        centre: Vec2,
+        radius: f32,
+    },
     /// An axis-aligned box.
-    Box { centre: Vec2, half_extents: Vec2 },
+    Box {
+        centre: Vec2,
+        half_extents: Vec2,
+    },
 }
 
 impl Obstacle {
@@ -46,6 +52,22 @@ impl Obstacle {
                 } else {
                     centre + Vec2::new(d.x, half_extents.y.copysign(d.y))
                 }
+            }
+        }
+    }
+
+    /// Cheap test that a disc of radius `r` at `p` cannot touch the obstacle.
+    fn clear_of(&self, p: Vec2, r: f32) -> bool {
+        match *self {
+            Obstacle::Circle { centre, radius } => {
+                (p - centre).norm_squared() >= (radius + r) * (radius + r)
+            }
+            Obstacle::Box {
+                centre,
+                half_extents,
+            } => {
+                let d = p - centre;
+                d.x.abs() >= half_extents.x + r || d.y.abs() >= half_extents.y + r
             }
         }
     }
@@ -109,6 +131,8 @@ pub struct World {
     pair_flags: Vec<u64>,
     obstacle_flags: Vec<u64>,
     wall_flags: u64,
+    // Per robot: midpoint direction of the next sub-step and the turn per sub-step.
+    directions: Vec<(Vec2, Vec2)>,
 }
 
 fn set_bit(flags: &mut [u64], i: usize) {
@@ -130,6 +154,7 @@ impl World {
             pair_flags: Vec::new(),
             obstacle_flags: Vec::new(),
             wall_flags: 0,
+            directions: Vec::new(),
         }
     }
 
@@ -140,7 +165,10 @@ impl World {
         let (side, _) = gaps
             .iter()
             .enumerate()
-            .fold((0, f32::INFINITY), |best, (i, &g)| if g < best.1 { (i, g) } else { best });
+            .fold(
+                (0, f32::INFINITY),
+                |best, (i, &g)| if g < best.1 { (i, g) } else { best },
+            );
         match side {
             0 => Vec2::new(h, p.y),
             1 => Vec2::new(-h, p.y),
@@ -152,7 +180,11 @@ impl World {
     /// Advances the world by `dt` seconds in `substeps` steps with the given wheel speeds
     /// (one per robot, steps/s, saturated by the caller) and returns the contacts seen.
     pub fn step(&mut self, wheels: &[WheelSpeeds], dt: f32, substeps: u32) -> Contacts {
-        assert_eq!(wheels.len(), self.robots.len(), "one wheel command per robot");
+        assert_eq!(
+            wheels.len(),
+            self.robots.len(),
+            "one wheel command per robot"
+        );
         let n = self.robots.len();
         let pairs = n * n.saturating_sub(1) / 2;
         self.pair_flags.clear();
@@ -166,15 +198,22 @@ impl World {
             robot.twist = self.calibration.wheels_to_twist(w);
         }
         let h = dt / substeps as f32;
+        // Midpoint rule, exact for straight lines and second order on arcs. The twist is
+        // constant over the control period, so the midpoint direction of each sub-step is
+        // the previous one turned by `w h`: two sin_cos per robot instead of one per sub-step.
+        self.directions.clear();
+        self.directions.extend(self.robots.iter().map(|r| {
+            let w = r.twist.w;
+            let (s, c) = (r.pose.heading + 0.5 * w * h).sin_cos();
+            let (ts, tc) = (w * h).sin_cos();
+            (Vec2::new(c, s), Vec2::new(tc, ts))
+        }));
         for _ in 0..substeps {
-            for robot in &mut self.robots {
+            for (robot, (dir, turn)) in self.robots.iter_mut().zip(self.directions.iter_mut()) {
                 let Twist { v, w } = robot.twist;
-                // Midpoint rule: exact for straight lines, second order on arcs.
-                let mid = robot.pose.heading + 0.5 * w * h;
-                let (s, c) = mid.sin_cos();
-                robot.pose.position.x += v * h * c;
-                robot.pose.position.y += v * h * s;
+                robot.pose.position += *dir * (v * h);
                 robot.pose.heading = wrap_angle(robot.pose.heading + w * h);
+                *dir = dir.rotated_by(turn.x, turn.y);
             }
             self.resolve_contacts();
         }
@@ -214,6 +253,9 @@ impl World {
         for (i, robot) in self.robots.iter_mut().enumerate() {
             let p = &mut robot.pose.position;
             for (k, o) in self.obstacles.iter().enumerate() {
+                if o.clear_of(*p, r) {
+                    continue;
+                }
                 let q = o.nearest_point(*p);
                 let inside = o.contains(*p);
                 let d = *p - q;
@@ -248,14 +290,23 @@ mod tests {
 
     fn world_with(poses: &[Pose2]) -> World {
         let mut w = World::new(1.0, Calibration::E_PUCK2);
-        w.robots = poses.iter().map(|&pose| RobotBody { pose, twist: Twist::default() }).collect();
+        w.robots = poses
+            .iter()
+            .map(|&pose| RobotBody {
+                pose,
+                twist: Twist::default(),
+            })
+            .collect();
         w
     }
 
     #[test]
     fn straight_drive_covers_v_times_t() {
         let mut w = world_with(&[Pose2::new(0.0, 0.0, 0.0)]);
-        let wheels = [WheelSpeeds { left: 500.0, right: 500.0 }];
+        let wheels = [WheelSpeeds {
+            left: 500.0,
+            right: 500.0,
+        }];
         for _ in 0..10 {
             w.step(&wheels, 0.1, 4);
         }
@@ -267,7 +318,10 @@ mod tests {
     #[test]
     fn arc_stays_on_its_circle() {
         let c = Calibration::E_PUCK2;
-        let wheels = [WheelSpeeds { left: 300.0, right: 700.0 }];
+        let wheels = [WheelSpeeds {
+            left: 300.0,
+            right: 700.0,
+        }];
         let t = c.wheels_to_twist(wheels[0]);
         let radius = t.v / t.w;
         let mut w = world_with(&[Pose2::new(0.0, -radius, 0.0)]);
@@ -283,8 +337,14 @@ mod tests {
 
     #[test]
     fn head_on_robots_collide_once_per_step_and_separate() {
-        let mut w = world_with(&[Pose2::new(-0.045, 0.0, 0.0), Pose2::new(0.045, 0.0, std::f32::consts::PI)]);
-        let wheels = [WheelSpeeds { left: 1000.0, right: 1000.0 }; 2];
+        let mut w = world_with(&[
+            Pose2::new(-0.045, 0.0, 0.0),
+            Pose2::new(0.045, 0.0, std::f32::consts::PI),
+        ]);
+        let wheels = [WheelSpeeds {
+            left: 1000.0,
+            right: 1000.0,
+        }; 2];
         let c = w.step(&wheels, 0.1, 4);
         assert_eq!(c.robot_robot, 1);
         let d = (w.robots[0].pose.position - w.robots[1].pose.position).norm();
@@ -297,8 +357,14 @@ mod tests {
     #[test]
     fn obstacles_and_walls_stop_robots() {
         let mut w = world_with(&[Pose2::new(-0.3, 0.0, 0.0), Pose2::new(0.9, 0.5, 0.0)]);
-        w.obstacles.push(Obstacle::Circle { centre: Vec2::new(0.0, 0.0), radius: 0.2 });
-        let wheels = [WheelSpeeds { left: 1000.0, right: 1000.0 }; 2];
+        w.obstacles.push(Obstacle::Circle {
+            centre: Vec2::new(0.0, 0.0),
+            radius: 0.2,
+        });
+        let wheels = [WheelSpeeds {
+            left: 1000.0,
+            right: 1000.0,
+        }; 2];
         let mut hits = 0;
         let mut walls = 0;
         for _ in 0..20 {
@@ -308,13 +374,19 @@ mod tests {
         }
         assert!(hits > 0 && walls > 0);
         let p = w.robots[0].pose.position;
-        assert!(p.norm() >= 0.2 + 0.037 - 1e-4, "robot inside obstacle: {p:?}");
+        assert!(
+            p.norm() >= 0.2 + 0.037 - 1e-4,
+            "robot inside obstacle: {p:?}"
+        );
         assert!(w.robots[1].pose.position.x <= 1.0 - 0.037 + 1e-6);
     }
 
     #[test]
     fn box_nearest_point_and_containment() {
-        let b = Obstacle::Box { centre: Vec2::new(1.0, 0.0), half_extents: Vec2::new(0.2, 0.1) };
+        let b = Obstacle::Box {
+            centre: Vec2::new(1.0, 0.0),
+            half_extents: Vec2::new(0.2, 0.1),
+        };
         assert_eq!(b.nearest_point(Vec2::new(0.0, 0.0)), Vec2::new(0.8, 0.0));
         assert_eq!(b.nearest_point(Vec2::new(1.5, 0.5)), Vec2::new(1.2, 0.1));
         assert!(b.contains(Vec2::new(1.05, 0.02)));
@@ -325,7 +397,13 @@ mod tests {
     #[test]
     fn nearest_wall_point_picks_the_closest_side() {
         let w = World::new(1.0, Calibration::E_PUCK2);
-        assert_eq!(w.nearest_wall_point(Vec2::new(0.9, 0.2)), Vec2::new(1.0, 0.2));
-        assert_eq!(w.nearest_wall_point(Vec2::new(0.1, -0.7)), Vec2::new(0.1, -1.0));
+        assert_eq!(
+            w.nearest_wall_point(Vec2::new(0.9, 0.2)),
+            Vec2::new(1.0, 0.2)
+        );
+        assert_eq!(
+            w.nearest_wall_point(Vec2::new(0.1, -0.7)),
+            Vec2::new(0.1, -1.0)
+        );
     }
 }

@@ -15,7 +15,10 @@ fn success_rate(task: Task, n: usize, policy: &mut dyn TeamPolicy) -> (f32, f32)
         successes += info.success as u32;
         steps += info.steps;
     }
-    (successes as f32 / EPISODES as f32, steps as f32 / EPISODES as f32)
+    (
+        successes as f32 / EPISODES as f32,
+        steps as f32 / EPISODES as f32,
+    )
 }
 
 #[test]
@@ -43,7 +46,10 @@ fn heuristic_completes_and_random_does_not() {
 fn parse(line: &str) -> (f32, f32) {
     let pct = |key: &str| {
         let rest = &line[line.find(key).unwrap() + key.len()..];
-        rest[..rest.find('%').unwrap()].trim().parse::<f32>().unwrap()
+        rest[..rest.find('%').unwrap()]
+            .trim()
+            .parse::<f32>()
+            .unwrap()
     };
     (pct("heuristic"), pct("random"))
 }

@@ -21,7 +21,7 @@ pub mod observation;
 pub mod percept;
 pub mod task;
 
-pub use geometry::{Pose2, RigidTransform, Vec2, wrap_angle};
+pub use geometry::{Obstacle, Pose2, RigidTransform, Vec2, wrap_angle};
 pub use keys::{InvalidChunk, RobotTopic, SwarmKeys};
 pub use kinematics::{
     Calibration, DEFAULT_PROJECTION_DISTANCE_M, Twist, WheelSpeeds, action_to_twist,

@@ -25,9 +25,9 @@
 //! episode limit truncates it (not terminal, for value bootstrapping).
 
 use crate::config::{TaskConfig, rewards};
-use crate::world::{Contacts, Obstacle, RobotBody, World};
+use crate::world::{Contacts, RobotBody, World};
 use hcswarm_core::{
-    GlobalRobot, NeighbourPercept, ObstaclePercept, Percept, Pose2, TargetPercept, Task,
+    GlobalRobot, Obstacle, NeighbourPercept, ObstaclePercept, Percept, Pose2, TargetPercept, Task,
     TrackPercept, Twist, Vec2, WheelSpeeds, encode_global_state, encode_observation,
     global_state_size, observation_size,
 };

@@ -28,7 +28,8 @@ pub use config::{TaskConfig, rewards};
 pub use env::{Env, Prey, StepOutcome};
 pub use policy::{HeuristicPolicy, PolicyInput, RandomPolicy, TeamPolicy, run_episode};
 pub use render::{Frame, Recording};
-pub use world::{Contacts, Obstacle, RobotBody, World};
+pub use hcswarm_core::Obstacle;
+pub use world::{Contacts, RobotBody, World};
 
 /// Errors of the simulator's public API.
 #[derive(Debug, thiserror::Error)]

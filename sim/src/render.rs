@@ -3,7 +3,6 @@
 //! Everything returns bytes or strings; writing files is the caller's business.
 
 use crate::env::Env;
-use crate::world::Obstacle;
 use hcswarm_core::{Pose2, TargetPercept, Task, Vec2};
 use std::fmt::Write;
 use tiny_skia::{FillRule, Paint, PathBuilder, Pixmap, Stroke, Transform};

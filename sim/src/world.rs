@@ -1,97 +1,8 @@
 //! The physical world of one environment: arena, static obstacles and differential-drive
 //! robots, integrated with sub-steps, with collisions detected, counted and resolved.
 
-use hcswarm_core::{Calibration, Pose2, Twist, Vec2, WheelSpeeds, wrap_angle};
+use hcswarm_core::{Calibration, Obstacle, Pose2, Twist, Vec2, WheelSpeeds, wrap_angle};
 use serde::{Deserialize, Serialize};
-
-/// A static obstacle.
-#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
-pub enum Obstacle {
-    Circle {
-        centre: Vec2,
-        radius: f32,
-    },
-    /// An axis-aligned box.
-    Box {
-        centre: Vec2,
-        half_extents: Vec2,
-    },
-}
-
-impl Obstacle {
-    /// The point of the obstacle's boundary closest to `p` (for a point inside: `p` itself
-    /// pushed to the nearest face for boxes, radially for circles).
-    pub fn nearest_point(&self, p: Vec2) -> Vec2 {
-        match *self {
-            Obstacle::Circle { centre, radius } => {
-                let d = p - centre;
-                let n = d.norm();
-                if n < 1e-9 {
-                    centre + Vec2::new(radius, 0.0)
-                } else {
-                    centre + d * (radius / n)
-                }
-            }
-            Obstacle::Box {
-                centre,
-                half_extents,
-            } => {
-                let d = p - centre;
-                let clamped = Vec2::new(
-                    d.x.clamp(-half_extents.x, half_extents.x),
-                    d.y.clamp(-half_extents.y, half_extents.y),
-                );
-                if clamped != d {
-                    return centre + clamped;
-                }
-                // Inside: move to the nearest face.
-                let gap_x = half_extents.x - d.x.abs();
-                let gap_y = half_extents.y - d.y.abs();
-                if gap_x < gap_y {
-                    centre + Vec2::new(half_extents.x.copysign(d.x), d.y)
-                } else {
-                    centre + Vec2::new(d.x, half_extents.y.copysign(d.y))
-                }
-            }
-        }
-    }
-
-    /// Cheap test that a disc of radius `r` at `p` cannot touch the obstacle.
-    fn clear_of(&self, p: Vec2, r: f32) -> bool {
-        match *self {
-            Obstacle::Circle { centre, radius } => {
-                (p - centre).norm_squared() >= (radius + r) * (radius + r)
-            }
-            Obstacle::Box {
-                centre,
-                half_extents,
-            } => {
-                let d = p - centre;
-                d.x.abs() >= half_extents.x + r || d.y.abs() >= half_extents.y + r
-            }
-        }
-    }
-
-    /// Whether `p` lies inside the obstacle.
-    pub fn contains(&self, p: Vec2) -> bool {
-        match *self {
-            Obstacle::Circle { centre, radius } => (p - centre).norm_squared() < radius * radius,
-            Obstacle::Box {
-                centre,
-                half_extents,
-            } => {
-                let d = p - centre;
-                d.x.abs() < half_extents.x && d.y.abs() < half_extents.y
-            }
-        }
-    }
-
-    /// Signed distance from `p` to the obstacle's boundary (negative inside).
-    pub fn signed_distance(&self, p: Vec2) -> f32 {
-        let d = (self.nearest_point(p) - p).norm();
-        if self.contains(p) { -d } else { d }
-    }
-}
 
 /// One simulated robot.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize)]
@@ -379,19 +290,6 @@ mod tests {
             "robot inside obstacle: {p:?}"
         );
         assert!(w.robots[1].pose.position.x <= 1.0 - 0.037 + 1e-6);
-    }
-
-    #[test]
-    fn box_nearest_point_and_containment() {
-        let b = Obstacle::Box {
-            centre: Vec2::new(1.0, 0.0),
-            half_extents: Vec2::new(0.2, 0.1),
-        };
-        assert_eq!(b.nearest_point(Vec2::new(0.0, 0.0)), Vec2::new(0.8, 0.0));
-        assert_eq!(b.nearest_point(Vec2::new(1.5, 0.5)), Vec2::new(1.2, 0.1));
-        assert!(b.contains(Vec2::new(1.05, 0.02)));
-        assert_eq!(b.nearest_point(Vec2::new(1.05, 0.08)), Vec2::new(1.05, 0.1));
-        assert!(b.signed_distance(Vec2::new(1.05, 0.08)) < 0.0);
     }
 
     #[test]

@@ -1,0 +1,94 @@
+//! What the safety filter reports, and how its velocity becomes wheel speeds.
+
+use hcswarm_core::{Calibration, Pose2, Twist, Vec2, WheelSpeeds, planar_to_twist};
+use serde::{Deserialize, Serialize};
+use std::time::Duration;
+
+/// One side of the arena.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+pub enum Wall {
+    East,
+    West,
+    North,
+    South,
+}
+
+/// A constraint of the QP.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+pub enum ConstraintId {
+    /// Neighbour at this index of [`crate::SafetyInput::neighbours`].
+    Neighbour(usize),
+    /// Obstacle at this index of [`crate::SafetyInput::obstacles`].
+    Obstacle(usize),
+    Wall(Wall),
+    /// The speed bound.
+    Speed,
+}
+
+/// Why the filter braked.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub enum BrakeReason {
+    /// A pose, velocity or obstacle was NaN or infinite.
+    InvalidInput,
+    /// This robot's body already overlaps a neighbour, an obstacle or a wall.
+    Overlap(ConstraintId),
+    /// No velocity satisfies every constraint.
+    Infeasible,
+    /// The solver stopped without a solution (its status, as clarabel names it).
+    SolverFailed(String),
+    /// The solver's answer was not finite or broke a constraint.
+    BadSolution,
+}
+
+/// Outcome of one filter call.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub enum FilterStatus {
+    /// The nominal velocity satisfied every constraint; no QP was solved.
+    Nominal,
+    /// The QP was solved; the velocity is its optimum.
+    Solved,
+    /// The filter commands a stop.
+    Braking(BrakeReason),
+}
+
+/// The filter's answer.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct SafetyOutput {
+    /// Safe world-frame velocity of the projected point, m/s.
+    pub velocity: Vec2,
+    /// Whether `velocity` differs from the nominal one (braking counts).
+    pub intervened: bool,
+    pub status: FilterStatus,
+    /// Constraints that hold with equality at `velocity`.
+    pub active: Vec<ConstraintId>,
+    /// Constraints that entered the QP.
+    pub constraints: usize,
+    /// Interior-point iterations (0 when no QP was solved).
+    pub iterations: u32,
+    /// Time spent in the filter call.
+    pub solve_time: Duration,
+}
+
+impl SafetyOutput {
+    /// Whether the output is a braking command.
+    pub fn is_braking(&self) -> bool {
+        matches!(self.status, FilterStatus::Braking(_))
+    }
+
+    /// Body-frame twist realising `velocity` for a robot at `pose`.
+    pub fn twist(&self, pose: &Pose2, projection_distance_m: f32) -> Twist {
+        planar_to_twist(pose.world_to_body_vector(self.velocity), projection_distance_m)
+    }
+
+    /// Wheel speeds within the motor limits; saturation keeps the wheel ratio, so the
+    /// direction the filter approved is kept and only the speed drops.
+    pub fn wheels(&self, pose: &Pose2, projection_distance_m: f32, calibration: &Calibration) -> WheelSpeeds {
+        calibration.saturate(calibration.twist_to_wheels(self.twist(pose, projection_distance_m)))
+    }
+
+    /// The velocity as a normalised policy action `[ux, uy]` in the robot's body frame.
+    pub fn action(&self, pose: &Pose2, top_speed: f32) -> [f32; 2] {
+        let body = pose.world_to_body_vector(self.velocity) * (1.0 / top_speed);
+        [body.x.clamp(-1.0, 1.0), body.y.clamp(-1.0, 1.0)]
+    }
+}

@@ -300,7 +300,6 @@ mod tests {
         assert!(b.signed_distance(Vec2::new(1.05, 0.08)) < 0.0);
     }
 
-
     #[test]
     fn body_frame_round_trip() {
         let pose = Pose2::new(1.0, -2.0, 0.7);

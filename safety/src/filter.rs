@@ -256,10 +256,30 @@ impl SafetyFilter {
             }
             let r = c.body_radius_m;
             let walls = [
-                (Wall::East, arena.max.x - centre.x, arena.max.x - p.x, Vec2::new(-1.0, 0.0)),
-                (Wall::West, centre.x - arena.min.x, p.x - arena.min.x, Vec2::new(1.0, 0.0)),
-                (Wall::North, arena.max.y - centre.y, arena.max.y - p.y, Vec2::new(0.0, -1.0)),
-                (Wall::South, centre.y - arena.min.y, p.y - arena.min.y, Vec2::new(0.0, 1.0)),
+                (
+                    Wall::East,
+                    arena.max.x - centre.x,
+                    arena.max.x - p.x,
+                    Vec2::new(-1.0, 0.0),
+                ),
+                (
+                    Wall::West,
+                    centre.x - arena.min.x,
+                    p.x - arena.min.x,
+                    Vec2::new(1.0, 0.0),
+                ),
+                (
+                    Wall::North,
+                    arena.max.y - centre.y,
+                    arena.max.y - p.y,
+                    Vec2::new(0.0, -1.0),
+                ),
+                (
+                    Wall::South,
+                    centre.y - arena.min.y,
+                    p.y - arena.min.y,
+                    Vec2::new(0.0, 1.0),
+                ),
             ];
             for (wall, body_gap, point_gap, inward) in walls {
                 let id = ConstraintId::Wall(wall);
@@ -304,7 +324,11 @@ impl SafetyFilter {
         self.a_values.clear();
         for col in 0..2 {
             self.a_values.extend(self.rows.iter().map(|r| -r.a[col]));
-            self.a_values.extend(if col == 0 { [0.0, -1.0, 0.0] } else { [0.0, 0.0, -1.0] });
+            self.a_values.extend(if col == 0 {
+                [0.0, -1.0, 0.0]
+            } else {
+                [0.0, 0.0, -1.0]
+            });
         }
         self.b_values.clear();
         self.b_values.extend(self.rows.iter().map(|r| r.beta));
@@ -357,7 +381,8 @@ impl SafetyFilter {
             active.push(ConstraintId::Speed);
         }
         // Clip the last 1e-6 of a tolerance so callers see the bound exactly.
-        let velocity = Vec2::new((z[0] * s) as f32, (z[1] * s) as f32).clamped_norm(self.config.max_speed);
+        let velocity =
+            Vec2::new((z[0] * s) as f32, (z[1] * s) as f32).clamped_norm(self.config.max_speed);
         SafetyOutput {
             velocity,
             intervened: true,
@@ -370,7 +395,13 @@ impl SafetyFilter {
     }
 }
 
-fn new_solver(config: &SafetyConfig, m: usize, q: &[f64; 2], a_values: &[f64], b: &[f64]) -> Option<DefaultSolver<f64>> {
+fn new_solver(
+    config: &SafetyConfig,
+    m: usize,
+    q: &[f64; 2],
+    a_values: &[f64],
+    b: &[f64],
+) -> Option<DefaultSolver<f64>> {
     let rows = m + 3;
     let p = CscMatrix::new(2, 2, vec![0, 1, 2], vec![0, 1], vec![2.0, 2.0]);
     let rowval: Vec<usize> = (0..2).flat_map(|_| 0..rows).collect();

@@ -77,12 +77,20 @@ impl SafetyOutput {
 
     /// Body-frame twist realising `velocity` for a robot at `pose`.
     pub fn twist(&self, pose: &Pose2, projection_distance_m: f32) -> Twist {
-        planar_to_twist(pose.world_to_body_vector(self.velocity), projection_distance_m)
+        planar_to_twist(
+            pose.world_to_body_vector(self.velocity),
+            projection_distance_m,
+        )
     }
 
     /// Wheel speeds within the motor limits; saturation keeps the wheel ratio, so the
     /// direction the filter approved is kept and only the speed drops.
-    pub fn wheels(&self, pose: &Pose2, projection_distance_m: f32, calibration: &Calibration) -> WheelSpeeds {
+    pub fn wheels(
+        &self,
+        pose: &Pose2,
+        projection_distance_m: f32,
+        calibration: &Calibration,
+    ) -> WheelSpeeds {
         calibration.saturate(calibration.twist_to_wheels(self.twist(pose, projection_distance_m)))
     }
 

@@ -51,8 +51,7 @@ fn reference_solution(cons: &[(Vec2, f32)], u0: Vec2, s: f32) -> Option<Vec2> {
         })
         .collect();
     let feasible = |u: Vec2| {
-        u.norm() <= s * (1.0 + 1e-5)
-            && cons.iter().all(|(a, b)| (a.dot(u) as f64) >= -b - 1e-6)
+        u.norm() <= s * (1.0 + 1e-5) && cons.iter().all(|(a, b)| (a.dot(u) as f64) >= -b - 1e-6)
     };
     let mut candidates = vec![u0, u0.clamped_norm(s)];
     for (i, (a, b)) in cons.iter().enumerate() {
@@ -71,7 +70,10 @@ fn reference_solution(cons: &[(Vec2, f32)], u0: Vec2, s: f32) -> Option<Vec2> {
             let det = a.cross(*a2);
             if det.abs() > 1e-9 {
                 let (r1, r2) = (-*b as f32, -*b2 as f32);
-                candidates.push(Vec2::new((r1 * a2.y - r2 * a.y) / det, (a.x * r2 - a2.x * r1) / det));
+                candidates.push(Vec2::new(
+                    (r1 * a2.y - r2 * a.y) / det,
+                    (a.x * r2 - a2.x * r1) / det,
+                ));
             }
         }
     }
@@ -107,18 +109,30 @@ fn no_intervention_when_nothing_is_near() {
 fn head_on_neighbour_is_avoided_and_reported() {
     let mut f = SafetyFilter::new(SafetyConfig::default());
     let c = f.config().clone();
-    let n = [NeighbourState::cooperative(Pose2::new(0.22, 0.0, std::f32::consts::PI))];
+    let n = [NeighbourState::cooperative(Pose2::new(
+        0.22,
+        0.0,
+        std::f32::consts::PI,
+    ))];
     let input = base_input(&n, Vec2::new(c.max_speed, 0.0));
     let out = f.filter(&input);
     assert_eq!(out.status, FilterStatus::Solved);
     assert!(out.intervened);
-    assert!(out.active.contains(&ConstraintId::Neighbour(0)), "{:?}", out.active);
+    assert!(
+        out.active.contains(&ConstraintId::Neighbour(0)),
+        "{:?}",
+        out.active
+    );
     assert!(out.velocity.x < c.max_speed);
     for (g, rhs) in constraints(&c, &input) {
         assert!(g.dot(out.velocity) >= -rhs - 1e-5);
     }
     // The wheels keep the approved direction within the motor limits.
-    let wheels = out.wheels(&input.pose, c.projection_distance_m, &hcswarm_core::Calibration::E_PUCK2);
+    let wheels = out.wheels(
+        &input.pose,
+        c.projection_distance_m,
+        &hcswarm_core::Calibration::E_PUCK2,
+    );
     assert!(wheels.left.abs() <= 1000.0 + 1e-3 && wheels.right.abs() <= 1000.0 + 1e-3);
 }
 
@@ -129,7 +143,10 @@ fn degenerate_inputs_brake_with_a_reason() {
     // Bodies overlap.
     let overlap = [NeighbourState::cooperative(Pose2::new(0.05, 0.0, 0.0))];
     let out = f.filter(&base_input(&overlap, go));
-    assert_eq!(out.status, FilterStatus::Braking(BrakeReason::Overlap(ConstraintId::Neighbour(0))));
+    assert_eq!(
+        out.status,
+        FilterStatus::Braking(BrakeReason::Overlap(ConstraintId::Neighbour(0)))
+    );
     assert_eq!(out.velocity, Vec2::ZERO);
     // Zero distance.
     let same = [NeighbourState::cooperative(Pose2::new(0.0, 0.0, 0.0))];
@@ -152,9 +169,16 @@ fn degenerate_inputs_brake_with_a_reason() {
         NeighbourState::cooperative(Pose2::new(-0.09, 0.0, 0.0)),
     ];
     let out = f.filter(&base_input(&squeezed, go));
-    assert_eq!(out.status, FilterStatus::Braking(BrakeReason::Infeasible), "{out:?}");
+    assert_eq!(
+        out.status,
+        FilterStatus::Braking(BrakeReason::Infeasible),
+        "{out:?}"
+    );
     // Inside an obstacle; against a wall.
-    let obstacles = [Obstacle::Circle { centre: Vec2::new(0.0, 0.05), radius: 0.1 }];
+    let obstacles = [Obstacle::Circle {
+        centre: Vec2::new(0.0, 0.05),
+        radius: 0.1,
+    }];
     let mut inside = base_input(&[], go);
     inside.obstacles = &obstacles;
     assert_eq!(
@@ -184,19 +208,25 @@ fn non_cooperative_neighbour_gets_the_whole_constraint() {
     let coop = [NeighbourState::cooperative(pose)];
     // Approaching at 0.12 m/s: the constraint on the relative velocity leaves us less room
     // than half of the barrier budget would.
-    let other = [NeighbourState { pose, velocity: Some(Vec2::new(-0.12, 0.0)), cooperative: false }];
+    let other = [NeighbourState {
+        pose,
+        velocity: Some(Vec2::new(-0.12, 0.0)),
+        cooperative: false,
+    }];
     let nominal = Vec2::new(c.max_speed, 0.0);
     let a = f.filter(&base_input(&coop, nominal)).velocity;
     let b = f.filter(&base_input(&other, nominal)).velocity;
-    assert!(b.x < a.x, "a non-cooperative, approaching neighbour must slow us more: {b:?} vs {a:?}");
+    assert!(
+        b.x < a.x,
+        "a non-cooperative, approaching neighbour must slow us more: {b:?} vs {a:?}"
+    );
 }
 
 fn neighbour_strategy() -> impl Strategy<Value = NeighbourState> {
-    (0.08f32..0.7, -3.2f32..3.2, -3.2f32..3.2)
-        .prop_map(|(r, angle, heading)| {
-            let p = Vec2::from_angle(angle) * r;
-            NeighbourState::cooperative(Pose2::new(p.x, p.y, heading))
-        })
+    (0.08f32..0.7, -3.2f32..3.2, -3.2f32..3.2).prop_map(|(r, angle, heading)| {
+        let p = Vec2::from_angle(angle) * r;
+        NeighbourState::cooperative(Pose2::new(p.x, p.y, heading))
+    })
 }
 
 proptest! {

@@ -27,7 +27,7 @@
 use crate::config::{TaskConfig, rewards};
 use crate::world::{Contacts, RobotBody, World};
 use hcswarm_core::{
-    GlobalRobot, Obstacle, NeighbourPercept, ObstaclePercept, Percept, Pose2, TargetPercept, Task,
+    GlobalRobot, NeighbourPercept, Obstacle, ObstaclePercept, Percept, Pose2, TargetPercept, Task,
     TrackPercept, Twist, Vec2, WheelSpeeds, encode_global_state, encode_observation,
     global_state_size, observation_size,
 };

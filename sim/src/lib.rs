@@ -26,9 +26,9 @@ pub mod world;
 pub use batch::{BatchedEnv, EpisodeInfo, env_seed};
 pub use config::{TaskConfig, rewards};
 pub use env::{Env, Prey, StepOutcome};
+pub use hcswarm_core::Obstacle;
 pub use policy::{HeuristicPolicy, PolicyInput, RandomPolicy, TeamPolicy, run_episode};
 pub use render::{Frame, Recording};
-pub use hcswarm_core::Obstacle;
 pub use world::{Contacts, RobotBody, World};
 
 /// Errors of the simulator's public API.

@@ -3,7 +3,7 @@
 //! Everything returns bytes or strings; writing files is the caller's business.
 
 use crate::env::Env;
-use hcswarm_core::{Pose2, TargetPercept, Task, Vec2};
+use hcswarm_core::{Obstacle, Pose2, TargetPercept, Task, Vec2};
 use std::fmt::Write;
 use tiny_skia::{FillRule, Paint, PathBuilder, Pixmap, Stroke, Transform};
 

@@ -1,0 +1,3 @@
+//! End-to-end tests: one harness, one module per area.
+
+mod safety_closed_loop;

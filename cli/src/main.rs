@@ -1,1 +1,45 @@
-fn main() {}
+//! `hcswarm`: the one entry point. Parses arguments and calls into the libraries.
+
+mod command;
+
+use clap::{Parser, Subcommand};
+use std::process::ExitCode;
+
+/// Multi-robot reinforcement learning from training to the floor.
+#[derive(Parser)]
+#[command(name = "hcswarm", version, propagate_version = true)]
+struct Cli {
+    /// Log filter in `tracing` syntax (also read from RUST_LOG).
+    #[arg(long, global = true, default_value = "info")]
+    log: String,
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Subcommand)]
+enum Command {
+    /// Run the demo swarm on the bundled simulator and write pictures of it.
+    Demo(command::demo::DemoArgs),
+    /// Run episodes of a task in the simulator and report steps to complete.
+    Sim(command::sim::SimArgs),
+}
+
+fn main() -> ExitCode {
+    let cli = Cli::parse();
+    let filter = std::env::var("RUST_LOG").unwrap_or_else(|_| cli.log.clone());
+    tracing_subscriber::fmt()
+        .with_env_filter(tracing_subscriber::EnvFilter::new(filter))
+        .with_writer(std::io::stderr)
+        .init();
+    let result = match cli.command {
+        Command::Demo(args) => command::demo::run(args),
+        Command::Sim(args) => command::sim::run(args),
+    };
+    match result {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(err) => {
+            eprintln!("error: {err:#}");
+            ExitCode::FAILURE
+        }
+    }
+}

@@ -126,24 +126,14 @@ pub fn encode_observation(
     out[4] = wall.x;
     out[5] = wall.y;
 
-    // The K nearest neighbours in range, nearest first (insertion into a short sorted list).
-    let mut nearest: [(f32, usize); K_NEIGHBOURS] = [(f32::INFINITY, usize::MAX); K_NEIGHBOURS];
-    for (idx, n) in percept.neighbours.iter().enumerate() {
-        let d2 = (n.pose.position - percept.pose.position).norm_squared();
-        if !(d2 <= r2) || d2 >= nearest[K_NEIGHBOURS - 1].0 {
-            continue;
-        }
-        let mut slot = K_NEIGHBOURS - 1;
-        while slot > 0 && nearest[slot - 1].0 > d2 {
-            nearest[slot] = nearest[slot - 1];
-            slot -= 1;
-        }
-        nearest[slot] = (d2, idx);
-    }
-    for (slot, &(_, idx)) in nearest.iter().enumerate() {
-        if idx == usize::MAX {
-            break;
-        }
+    let nearest: [Option<usize>; K_NEIGHBOURS] = nearest_in_range(
+        percept
+            .neighbours
+            .iter()
+            .map(|n| (n.pose.position - percept.pose.position).norm_squared()),
+        r2,
+    );
+    for (slot, idx) in nearest.into_iter().map_while(|i| i).enumerate() {
         let n = &percept.neighbours[idx];
         let p = frame.point(n.pose.position) * inv_r;
         let v = frame.vector(n.velocity - own_velocity) * inv_v;
@@ -172,24 +162,14 @@ pub fn encode_observation(
                 task_fields[1] = p.y;
                 task_fields[2] = if inside { 1.0 } else { 0.0 };
             }
-            let mut nearest: [(f32, usize); K_OBSTACLES] =
-                [(f32::INFINITY, usize::MAX); K_OBSTACLES];
-            for (idx, o) in percept.obstacles.iter().enumerate() {
-                let d2 = (o.nearest_point - percept.pose.position).norm_squared();
-                if !(d2 <= r2) || d2 >= nearest[K_OBSTACLES - 1].0 {
-                    continue;
-                }
-                let mut slot = K_OBSTACLES - 1;
-                while slot > 0 && nearest[slot - 1].0 > d2 {
-                    nearest[slot] = nearest[slot - 1];
-                    slot -= 1;
-                }
-                nearest[slot] = (d2, idx);
-            }
-            for (slot, &(_, idx)) in nearest.iter().enumerate() {
-                if idx == usize::MAX {
-                    break;
-                }
+            let nearest: [Option<usize>; K_OBSTACLES] = nearest_in_range(
+                percept
+                    .obstacles
+                    .iter()
+                    .map(|o| (o.nearest_point - percept.pose.position).norm_squared()),
+                r2,
+            );
+            for (slot, idx) in nearest.into_iter().map_while(|i| i).enumerate() {
                 let p = frame.point(percept.obstacles[idx].nearest_point) * inv_r;
                 let base = 3 + slot * 3;
                 task_fields[base..base + 3].copy_from_slice(&[1.0, p.x, p.y]);
@@ -204,6 +184,27 @@ pub fn encode_observation_vec(task: Task, config: &EncoderConfig, percept: &Perc
     let mut out = vec![0.0; observation_size(task)];
     encode_observation(task, config, percept, &mut out).expect("buffer sized from the layout");
     out
+}
+
+/// Indices of the `K` smallest squared distances not above `r2`, nearest first
+/// (insertion into a short sorted list: K is tiny). NaN distances never qualify.
+fn nearest_in_range<const K: usize>(
+    distances: impl Iterator<Item = f32>,
+    r2: f32,
+) -> [Option<usize>; K] {
+    let mut best: [(f32, Option<usize>); K] = [(f32::INFINITY, None); K];
+    for (idx, d2) in distances.enumerate() {
+        if d2.is_nan() || d2 > r2 || d2 >= best[K - 1].0 {
+            continue;
+        }
+        let mut slot = K - 1;
+        while slot > 0 && best[slot - 1].0 > d2 {
+            best[slot] = best[slot - 1];
+            slot -= 1;
+        }
+        best[slot] = (d2, Some(idx));
+    }
+    best.map(|(_, idx)| idx)
 }
 
 /// World-to-body transform with the rotation precomputed.
@@ -391,7 +392,7 @@ mod tests {
             (0.0, 3.0, -2.0),
             (1.3, 0.0, 0.0),
             (-2.9, -5.0, 7.5),
-            (3.14, 0.1, 0.2),
+            (3.0, 0.1, 0.2),
         ] {
             let t = RigidTransform {
                 rotation,

@@ -19,6 +19,22 @@ pub struct EpisodeInfo {
     pub episode_return: f32,
 }
 
+/// One environment's share of a batched step: the environment, its actions, then its
+/// `obs`, `state`, `final_obs`, `final_state`, outcome and episode-info slots.
+type StepItem<'a> = (
+    (
+        (
+            (
+                (((&'a mut Env, &'a [f32]), &'a mut [f32]), &'a mut [f32]),
+                &'a mut [f32],
+            ),
+            &'a mut [f32],
+        ),
+        &'a mut StepOutcome,
+    ),
+    &'a mut Option<EpisodeInfo>,
+);
+
 /// Environments stepped at or above this batch size run on rayon's pool.
 const PARALLEL_MIN_BATCH: usize = 128;
 
@@ -146,35 +162,27 @@ impl BatchedEnv {
             .len()
             .div_ceil(2 * rayon::current_num_threads())
             .max(1);
-        let step_one = |(((((((env, act), obs), state), fobs), fstate), outcome), info): (
-            (
-                (
-                    ((((&mut Env, &[f32]), &mut [f32]), &mut [f32]), &mut [f32]),
-                    &mut [f32],
-                ),
-                &mut StepOutcome,
-            ),
-            &mut Option<EpisodeInfo>,
-        )| {
-            let (act, _) = act.as_chunks::<2>();
-            let out = env.step(act);
-            *outcome = out;
-            if out.terminated || out.truncated {
-                env.observe_into(fobs);
-                env.global_state_into(fstate);
-                *info = Some(EpisodeInfo {
-                    steps: out.episode_step,
-                    success: out.terminated,
-                    collisions: env.episode_collisions(),
-                    episode_return: env.episode_return(),
-                });
-                env.reset();
-            } else {
-                *info = None;
-            }
-            env.observe_into(obs);
-            env.global_state_into(state);
-        };
+        let step_one =
+            |(((((((env, act), obs), state), fobs), fstate), outcome), info): StepItem<'_>| {
+                let (act, _) = act.as_chunks::<2>();
+                let out = env.step(act);
+                *outcome = out;
+                if out.terminated || out.truncated {
+                    env.observe_into(fobs);
+                    env.global_state_into(fstate);
+                    *info = Some(EpisodeInfo {
+                        steps: out.episode_step,
+                        success: out.terminated,
+                        collisions: env.episode_collisions(),
+                        episode_return: env.episode_return(),
+                    });
+                    env.reset();
+                } else {
+                    *info = None;
+                }
+                env.observe_into(obs);
+                env.global_state_into(state);
+            };
         if !parallel {
             // Small batches: thread hand-off costs more than the work.
             let work = self
@@ -235,10 +243,8 @@ mod tests {
 
     #[test]
     fn same_seed_same_trajectory_bit_for_bit() {
-        assert!(
-            160 >= PARALLEL_MIN_BATCH,
-            "the test must cover the parallel path"
-        );
+        // 160 environments take the parallel path (PARALLEL_MIN_BATCH = 128).
+        const _: () = assert!(160 >= PARALLEL_MIN_BATCH);
         let a = rollout(42, 160);
         let b = rollout(42, 160);
         assert_eq!(a.len(), b.len());

@@ -62,14 +62,16 @@ impl TaskConfig {
     }
 
     /// Rendezvous completes when every robot is within this distance of the team centroid:
-    /// `0.1 + 0.04 sqrt(N)` m (0.17 m for 3 robots, 0.23 m for 10).
+    /// `0.08 + 0.08 sqrt(N)` m (0.22 m for 3 robots, 0.33 m for 10). The team must fit
+    /// with the spacing the safety filter keeps (about 0.15 m between robots).
     pub fn gather_radius_m(&self) -> f32 {
-        0.1 + 0.04 * (self.n_agents as f32).sqrt()
+        0.08 + 0.08 * (self.n_agents as f32).sqrt()
     }
 
-    /// Radius of Navigation's target region: `0.2 + 0.03 sqrt(N)` m.
+    /// Radius of Navigation's target region: `0.15 + 0.08 sqrt(N)` m (0.29 m for 3 robots,
+    /// 0.40 m for 10), again roomy enough for the safety filter's spacing.
     pub fn target_radius_m(&self) -> f32 {
-        0.2 + 0.03 * (self.n_agents as f32).sqrt()
+        0.15 + 0.08 * (self.n_agents as f32).sqrt()
     }
 
     /// Predator-Prey completes when a predator's centre is this close to the prey's:

@@ -17,12 +17,16 @@
 //!
 //! # Rewards (shared by the team, per control step; constants in [`crate::rewards`])
 //!
-//! `r = PROGRESS * (D_prev - D) / A - STEP_COST - ROBOT_COLLISION * pairs
-//!  - OBSTACLE_COLLISION * obstacle_contacts + COMPLETION * completed`, where `A` is the arena
-//! half-extent and the potential `D` is: the mean distance to the team centroid
-//! (Rendezvous), the mean distance outside the target region (Navigation), the smallest
-//! predator-prey distance (Predator-Prey). Completion terminates the episode; reaching the
-//! episode limit truncates it (not terminal, for value bootstrapping).
+//! ```text
+//! r = PROGRESS * (D_prev - D) / A - STEP_COST
+//!     - ROBOT_COLLISION * robot_pairs_in_contact - OBSTACLE_COLLISION * obstacle_contacts
+//!     + COMPLETION * completed
+//! ```
+//!
+//! `A` is the arena half-extent and the potential `D` is: the mean distance to the team
+//! centroid (Rendezvous), the mean distance outside the target region (Navigation), the
+//! smallest predator-prey distance (Predator-Prey). Completion terminates the episode;
+//! reaching the episode limit truncates it (not terminal, for value bootstrapping).
 
 use crate::config::{TaskConfig, rewards};
 use crate::world::{Contacts, RobotBody, World};

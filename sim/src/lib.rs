@@ -21,6 +21,7 @@ pub mod config;
 pub mod env;
 pub mod policy;
 pub mod render;
+pub mod stats;
 pub mod world;
 
 pub use batch::{BatchedEnv, EpisodeInfo, env_seed};
@@ -29,6 +30,7 @@ pub use env::{Env, Prey, StepOutcome};
 pub use hcswarm_core::Obstacle;
 pub use policy::{HeuristicPolicy, PolicyInput, RandomPolicy, TeamPolicy, run_episode};
 pub use render::{Frame, Recording};
+pub use stats::EpisodeStats;
 pub use world::{Contacts, RobotBody, World};
 
 /// Errors of the simulator's public API.

@@ -54,11 +54,24 @@ fn separation(percept: &Percept, radius: f32) -> Vec2 {
     })
 }
 
-/// Scripted per-task controller, decentralised: each robot uses its own percept and memory.
+/// Spacing of the heuristic's formation slots, a little over the safety filter's.
+const SLOT_SPACING_M: f32 = 0.16;
+
+/// Offset of formation slot `i` of a sunflower (Vogel) spiral: slots fill a disc evenly,
+/// about [`SLOT_SPACING_M`] apart, slot 0 nearest the centre.
+fn slot_offset(i: usize) -> Vec2 {
+    const GOLDEN_ANGLE: f32 = 2.399_963;
+    let radius = 0.62 * SLOT_SPACING_M * (i as f32 + 0.5).sqrt();
+    Vec2::from_angle(i as f32 * GOLDEN_ANGLE) * radius
+}
+
+/// Scripted per-task controller, decentralised: each robot uses its own percept, its index
+/// in the team and its memory.
 ///
-/// - Rendezvous: head for the midpoint of the visible team's centroid and the arena centre.
-/// - Navigation: head for the gap between the obstacles, then for the target centre,
-///   pushed off obstacles and neighbours.
+/// - Rendezvous: head for its own formation slot around the midpoint of the visible
+///   team's centroid and the arena centre.
+/// - Navigation: head for the gap between the obstacles, then for its own formation slot
+///   in the target region, pushed off obstacles and neighbours.
 /// - Predator-Prey: pursue the prey's predicted position when visible, else its last-seen
 ///   position, else patrol a circle around the arena centre.
 #[derive(Clone, Debug, Default)]
@@ -96,12 +109,18 @@ impl TeamPolicy for HeuristicPolicy {
                         .iter()
                         .fold(p.pose.position, |s, n| s + n.pose.position);
                     let local = sum * (1.0 / (p.neighbours.len() + 1) as f32);
-                    (local + p.arena_centre) * 0.5
+                    (local + p.arena_centre) * 0.5 + slot_offset(i)
                 }
                 Task::Navigation => {
                     let target = p.target.map_or(p.arena_centre, |t| t.centre);
-                    let gap = p.arena_centre + Vec2::new(0.0, 0.15 * half);
-                    if me.y < gap.y - 0.02 { gap } else { target }
+                    // Three lanes through the gap, so the team does not queue on one point.
+                    let lane = (i % 3) as f32 - 1.0;
+                    let gap = p.arena_centre + Vec2::new(0.13 * lane * half, 0.15 * half);
+                    if me.y < gap.y - 0.02 {
+                        gap
+                    } else {
+                        target + slot_offset(i)
+                    }
                 }
                 Task::PredatorPrey => {
                     if let Some(prey) = p.prey {
@@ -121,6 +140,16 @@ impl TeamPolicy for HeuristicPolicy {
             let mut u = (goal - me) * 2.0;
             u = u.clamped_norm(vmax);
             let mut push = separation(p, 0.11) * (0.6 * vmax);
+            // Keep to the right of neighbours straight ahead: breaks the head-on symmetry
+            // in which barrier-filtered robots can stall.
+            let heading = (u * (1.0 / u.norm().max(1e-6))).clamped_norm(1.0);
+            for n in &p.neighbours {
+                let d = n.pose.position - p.pose.position;
+                let dist = d.norm();
+                if dist < 0.25 && d.dot(heading) > 0.7 * dist {
+                    push += Vec2::new(heading.y, -heading.x) * (0.4 * vmax * (0.25 - dist) / 0.25);
+                }
+            }
             if input.task == Task::Navigation {
                 for o in &p.obstacles {
                     let d = me - o.nearest_point;

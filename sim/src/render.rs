@@ -300,3 +300,46 @@ impl Recording {
         Ok(bytes)
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::{HeuristicPolicy, TaskConfig, run_episode};
+
+    fn recorded(task: Task) -> Recording {
+        let mut env = Env::new(TaskConfig::new(task, 3), 5).unwrap();
+        let mut rec = Recording::new(&env);
+        run_episode(&mut env, &mut HeuristicPolicy::new(), Some(&mut rec));
+        rec
+    }
+
+    #[test]
+    fn pictures_are_well_formed_and_show_the_scene() {
+        let rec = recorded(Task::Navigation);
+        assert!(rec.frames.len() > 2);
+        let svg = rec.frame_svg(0).unwrap();
+        assert!(svg.starts_with("<svg") && svg.ends_with("</svg>"));
+        // Three robots, the target region and the circular obstacle.
+        assert_eq!(svg.matches("<circle").count(), 3 + 1 + 1);
+        assert!(svg.contains("navigation step 0"));
+        let trajectory = rec.trajectory_svg().unwrap();
+        assert_eq!(trajectory.matches("<polyline").count(), 3);
+        let png = rec.frame_png(rec.frames.len() - 1, 64).unwrap();
+        assert_eq!(&png[..8], b"\x89PNG\r\n\x1a\n");
+        let gif = rec.gif(64, 10, 20).unwrap();
+        assert_eq!(&gif[..6], b"GIF89a");
+        // Pixels differ between the first and the last frame: the robots moved.
+        let first = rec.frame_pixmap(0, 64).unwrap();
+        let last = rec.frame_pixmap(rec.frames.len() - 1, 64).unwrap();
+        assert_ne!(first.data(), last.data());
+    }
+
+    #[test]
+    fn predator_prey_draws_the_prey() {
+        let rec = recorded(Task::PredatorPrey);
+        assert!(rec.frames.iter().all(|f| f.prey.is_some()));
+        let svg = rec.frame_svg(0).unwrap();
+        assert_eq!(svg.matches("<circle").count(), 3 + 1);
+        assert!(rec.frame_svg(rec.frames.len()).is_none());
+    }
+}

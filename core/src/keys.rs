@@ -23,8 +23,12 @@ pub struct InvalidChunk {
     pub value: String,
 }
 
-fn check_chunk(what: &'static str, value: &str) -> Result<(), InvalidChunk> {
+/// Checks that `value` can be one chunk of a key expression (and a file-name component):
+/// 1-64 letters, digits, `-`, `_` or `.`, and not `.` or `..`.
+pub fn check_chunk(what: &'static str, value: &str) -> Result<(), InvalidChunk> {
     let ok = !value.is_empty()
+        && value != "."
+        && value != ".."
         && value.len() <= 64
         && value
             .bytes()

@@ -22,7 +22,7 @@ pub mod percept;
 pub mod task;
 
 pub use geometry::{Obstacle, Pose2, RigidTransform, Vec2, wrap_angle};
-pub use keys::{InvalidChunk, RobotTopic, SwarmKeys};
+pub use keys::{InvalidChunk, RobotTopic, SwarmKeys, check_chunk};
 pub use kinematics::{
     Calibration, DEFAULT_PROJECTION_DISTANCE_M, Twist, WheelSpeeds, action_to_twist,
     planar_to_twist, twist_to_planar,

@@ -1,0 +1,279 @@
+//! hcswarm's policy server: runs the active model bundle for the robots it serves over
+//! Zenoh, and swaps bundles live through an HTTP admin API.
+//!
+//! - [`PolicyServer::start`] opens the repository, activates the start-up bundle, joins
+//!   Zenoh, starts the inference worker and serves the admin API.
+//! - [`Engine`]: a loaded bundle (tract), checked against the bundle contract.
+//! - [`Repository`]: bundles on disk, crash-safe.
+//! - [`admin::router`]: the axum router, testable without a socket.
+
+pub mod admin;
+mod engine;
+mod metrics;
+mod repository;
+mod service;
+pub mod transport;
+
+pub use engine::{BatchInput, BatchOutput, Engine, EngineError};
+pub use metrics::{DropReason, Metrics};
+pub use repository::{BundleId, IndexEntry, Repository, RepositoryError, RepositoryState};
+pub use service::{ActiveBundle, MAX_BATCH, ServiceShared};
+pub use transport::{ZenohEndpoints, free_loopback_port, zenoh_config};
+
+use admin::AdminState;
+use hcswarm_core::{RobotTopic, SwarmKeys};
+use std::net::SocketAddr;
+use std::path::PathBuf;
+use std::sync::Arc;
+
+/// Everything the server needs to start.
+#[derive(Clone, Debug)]
+pub struct ServerConfig {
+    /// Swarm whose robots to serve.
+    pub swarm: String,
+    /// Robots to serve; `None` serves every robot of the swarm. With bundles that have one
+    /// actor per agent index, a robot's position in this list is its index.
+    pub robots: Option<Vec<String>>,
+    /// Repository directory.
+    pub repository: PathBuf,
+    /// A bundle directory pushed into the repository and activated at start-up.
+    pub initial_bundle: Option<PathBuf>,
+    /// Admin API address. By default 127.0.0.1:8686 (loopback only).
+    pub admin_addr: SocketAddr,
+    /// Bearer token for mutating admin calls.
+    pub token: String,
+    /// Largest upload accepted, in bytes. By default 64 MiB.
+    pub max_upload_bytes: usize,
+    /// Zenoh endpoints.
+    pub zenoh: ZenohEndpoints,
+}
+
+impl ServerConfig {
+    /// Defaults for serving `swarm` from `repository`.
+    pub fn new(swarm: &str, repository: PathBuf, token: &str) -> Self {
+        Self {
+            swarm: swarm.to_owned(),
+            robots: None,
+            repository,
+            initial_bundle: None,
+            admin_addr: SocketAddr::from(([127, 0, 0, 1], 8686)),
+            token: token.to_owned(),
+            max_upload_bytes: 64 << 20,
+            zenoh: ZenohEndpoints::default(),
+        }
+    }
+}
+
+/// Why the server could not start.
+#[derive(Debug, thiserror::Error)]
+pub enum StartError {
+    #[error("invalid configuration: {0}")]
+    Config(String),
+    #[error(transparent)]
+    Repository(#[from] RepositoryError),
+    #[error("start-up bundle refused: {0}")]
+    Bundle(String),
+    #[error("zenoh: {0}")]
+    Zenoh(String),
+    #[error("admin API cannot bind {addr}: {source}")]
+    Bind {
+        addr: SocketAddr,
+        #[source]
+        source: std::io::Error,
+    },
+}
+
+/// A running server.
+pub struct PolicyServer {
+    /// Where the admin API listens.
+    pub admin_addr: SocketAddr,
+    shared: Arc<ServiceShared>,
+    shutdown: Option<tokio::sync::oneshot::Sender<()>>,
+    http: Option<tokio::task::JoinHandle<()>>,
+    worker: Option<std::thread::JoinHandle<()>>,
+    subscribers: Vec<zenoh::pubsub::Subscriber<()>>,
+    session: zenoh::Session,
+}
+
+impl PolicyServer {
+    /// Starts the server; see the crate docs.
+    pub async fn start(config: ServerConfig) -> Result<Self, StartError> {
+        if config.token.is_empty() {
+            return Err(StartError::Config(
+                "the admin token must not be empty".into(),
+            ));
+        }
+        let keys = SwarmKeys::new(&config.swarm).map_err(|e| StartError::Config(e.to_string()))?;
+        let repository = Repository::open(&config.repository)?;
+        let shared = Arc::new(ServiceShared {
+            active: Default::default(),
+            metrics: Metrics::default(),
+            last_observation: Default::default(),
+        });
+        let state = Arc::new(AdminState {
+            service: shared.clone(),
+            repository,
+            token: config.token.clone(),
+            lock: tokio::sync::Mutex::new(()),
+            max_upload_bytes: config.max_upload_bytes,
+        });
+        Self::restore(&state, config.initial_bundle.as_deref()).await?;
+
+        let zconfig = zenoh_config(&config.zenoh).map_err(|e| StartError::Zenoh(e.to_string()))?;
+        let session = zenoh::open(zconfig)
+            .await
+            .map_err(|e| StartError::Zenoh(e.to_string()))?;
+        let (tx, rx) = std::sync::mpsc::channel();
+        let key_exprs: Vec<String> = match &config.robots {
+            Some(robots) => robots
+                .iter()
+                .map(|r| keys.robot(r, RobotTopic::Obs))
+                .collect::<Result<_, _>>()
+                .map_err(|e| StartError::Config(e.to_string()))?,
+            None => vec![keys.all_robots(RobotTopic::Obs)],
+        };
+        let mut subscribers = Vec::new();
+        for key in key_exprs {
+            let (tx, shared, keys) = (tx.clone(), shared.clone(), keys.clone());
+            let sub = session
+                .declare_subscriber(key)
+                .callback(move |sample| {
+                    let payload = sample.payload().to_bytes();
+                    if let Some(inc) = service::decode_sample(
+                        &keys,
+                        sample.key_expr().as_str(),
+                        &payload,
+                        &shared.metrics,
+                    ) {
+                        shared.metrics.observations.inc();
+                        let _ = tx.send(inc);
+                    }
+                })
+                .await
+                .map_err(|e| StartError::Zenoh(e.to_string()))?;
+            subscribers.push(sub);
+        }
+        drop(tx);
+        let worker = service::Worker::new(
+            shared.clone(),
+            session.clone(),
+            keys,
+            config.robots.clone().unwrap_or_default(),
+        );
+        let worker = std::thread::Builder::new()
+            .name("hcswarm-inference".into())
+            .spawn(move || worker.run(rx))
+            .expect("spawning the inference thread");
+
+        let listener = tokio::net::TcpListener::bind(config.admin_addr)
+            .await
+            .map_err(|source| StartError::Bind {
+                addr: config.admin_addr,
+                source,
+            })?;
+        let admin_addr = listener.local_addr().map_err(|source| StartError::Bind {
+            addr: config.admin_addr,
+            source,
+        })?;
+        let (shutdown, signal) = tokio::sync::oneshot::channel::<()>();
+        let app = admin::router(state);
+        let http = tokio::spawn(async move {
+            let serve = axum::serve(listener, app).with_graceful_shutdown(async {
+                let _ = signal.await;
+            });
+            if let Err(e) = serve.await {
+                tracing::error!("admin API stopped: {e}");
+            }
+        });
+        tracing::info!(
+            "policy server: admin API on http://{admin_addr}, swarm {}",
+            config.swarm
+        );
+        Ok(Self {
+            admin_addr,
+            shared,
+            shutdown: Some(shutdown),
+            http: Some(http),
+            worker: Some(worker),
+            subscribers,
+            session,
+        })
+    }
+
+    /// Activates the start-up bundle, or the persisted choice.
+    async fn restore(
+        state: &Arc<AdminState>,
+        initial: Option<&std::path::Path>,
+    ) -> Result<(), StartError> {
+        if let Some(dir) = initial {
+            let (bundle, _) =
+                admin::validate_dir(dir, None).map_err(|e| StartError::Bundle(e.message))?;
+            let id = Repository::id(&bundle.manifest.name, &bundle.manifest.version)?;
+            if !state.repository.contains(&id) {
+                let staging = state.repository.staging_dir()?;
+                for (name, bytes) in &bundle.files {
+                    std::fs::write(staging.join(name), bytes)
+                        .map_err(|e| StartError::Bundle(e.to_string()))?;
+                }
+                let manifest =
+                    serde_json::to_vec_pretty(&bundle.manifest).expect("manifest serialises");
+                std::fs::write(staging.join("manifest.json"), manifest)
+                    .map_err(|e| StartError::Bundle(e.to_string()))?;
+                state.repository.commit(&staging, &id)?;
+            }
+            admin::activate(state, &id)
+                .await
+                .map_err(|e| StartError::Bundle(e.message))?;
+            return Ok(());
+        }
+        let repo_state = state.repository.state()?;
+        if let Some(id) = repo_state.active.clone() {
+            match admin::validate_dir(&state.repository.bundle_dir(&id), None) {
+                Ok((bundle, engine)) => {
+                    state.service.active.store(Some(Arc::new(ActiveBundle {
+                        engine,
+                        name: bundle.manifest.name.clone(),
+                        version: bundle.manifest.version.clone(),
+                    })));
+                    tracing::info!("restored active bundle {id}");
+                }
+                Err(e) => tracing::error!(
+                    "persisted active bundle {id} cannot serve: {}; not ready",
+                    e.message
+                ),
+            }
+        }
+        Ok(())
+    }
+
+    /// The server's metrics.
+    pub fn metrics(&self) -> &Metrics {
+        &self.shared.metrics
+    }
+
+    /// The active bundle's name and version.
+    pub fn active(&self) -> Option<(String, String)> {
+        self.shared
+            .active
+            .load()
+            .as_ref()
+            .map(|a| (a.name.clone(), a.version.clone()))
+    }
+
+    /// Stops serving: no new observations, queued ones answered, admin API closed.
+    pub async fn shutdown(mut self) {
+        for sub in self.subscribers.drain(..) {
+            let _ = sub.undeclare().await;
+        }
+        if let Some(worker) = self.worker.take() {
+            let _ = tokio::task::spawn_blocking(move || worker.join()).await;
+        }
+        if let Some(tx) = self.shutdown.take() {
+            let _ = tx.send(());
+        }
+        if let Some(http) = self.http.take() {
+            let _ = http.await;
+        }
+        let _ = self.session.close().await;
+    }
+}

@@ -1,0 +1,134 @@
+//! Prometheus metrics of the policy server.
+
+use prometheus_client::encoding::text::encode;
+use prometheus_client::metrics::counter::Counter;
+use prometheus_client::metrics::family::Family;
+use prometheus_client::metrics::histogram::{Histogram, exponential_buckets};
+use prometheus_client::registry::Registry;
+
+/// Labels of the drop counter.
+pub type ReasonLabel = Vec<(String, String)>;
+
+/// Why an observation was dropped.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum DropReason {
+    /// The payload is not an observation message.
+    Malformed,
+    /// The payload has another wire version.
+    WireVersion,
+    /// Task, layout or size differ from the active bundle's, or the robot id from the key's.
+    Mismatch,
+    /// No bundle is active.
+    NoBundle,
+    /// Inference failed (the robot's runtime stops for want of an action).
+    InferenceError,
+}
+
+impl DropReason {
+    fn label(self) -> &'static str {
+        match self {
+            DropReason::Malformed => "malformed",
+            DropReason::WireVersion => "wire_version",
+            DropReason::Mismatch => "mismatch",
+            DropReason::NoBundle => "no_bundle",
+            DropReason::InferenceError => "inference_error",
+        }
+    }
+}
+
+/// Every metric, registered once.
+pub struct Metrics {
+    registry: Registry,
+    pub observations: Counter,
+    pub actions: Counter,
+    dropped: Family<ReasonLabel, Counter>,
+    pub inference_seconds: Histogram,
+    pub batch_size: Histogram,
+    pub swaps: Counter,
+    pub refusals: Counter,
+    pub admin_requests: Counter,
+}
+
+impl Default for Metrics {
+    fn default() -> Self {
+        let mut registry = Registry::with_prefix("hcswarm_policy");
+        let observations = Counter::default();
+        let actions = Counter::default();
+        let dropped = Family::<ReasonLabel, Counter>::default();
+        let inference_seconds = Histogram::new(exponential_buckets(2e-6, 2.0, 20));
+        let batch_size = Histogram::new(exponential_buckets(1.0, 2.0, 10));
+        let swaps = Counter::default();
+        let refusals = Counter::default();
+        let admin_requests = Counter::default();
+        registry.register(
+            "observations",
+            "Observations received and decoded",
+            observations.clone(),
+        );
+        registry.register("actions", "Actions published", actions.clone());
+        registry.register(
+            "dropped",
+            "Observations dropped, by reason",
+            dropped.clone(),
+        );
+        registry.register(
+            "inference_seconds",
+            "Time of one batched inference (consensus and actor)",
+            inference_seconds.clone(),
+        );
+        registry.register(
+            "batch_size",
+            "Robots per batched inference",
+            batch_size.clone(),
+        );
+        registry.register(
+            "swaps",
+            "Active-bundle swaps (activations and rollbacks)",
+            swaps.clone(),
+        );
+        registry.register(
+            "refusals",
+            "Uploads and activations refused",
+            refusals.clone(),
+        );
+        registry.register(
+            "admin_requests",
+            "Admin API requests",
+            admin_requests.clone(),
+        );
+        Self {
+            registry,
+            observations,
+            actions,
+            dropped,
+            inference_seconds,
+            batch_size,
+            swaps,
+            refusals,
+            admin_requests,
+        }
+    }
+}
+
+impl Metrics {
+    /// Counts one dropped observation.
+    pub fn drop_observation(&self, reason: DropReason) {
+        self.dropped
+            .get_or_create(&vec![("reason".to_owned(), reason.label().to_owned())])
+            .inc();
+    }
+
+    /// Observations dropped for `reason` so far.
+    pub fn dropped(&self, reason: DropReason) -> u64 {
+        self.dropped
+            .get_or_create(&vec![("reason".to_owned(), reason.label().to_owned())])
+            .get()
+    }
+
+    /// The Prometheus text exposition.
+    pub fn render(&self) -> String {
+        let mut out = String::new();
+        encode(&mut out, &self.registry).expect("writing to a String cannot fail");
+        out
+    }
+}

@@ -1,0 +1,659 @@
+//! The policy server for real: Zenoh sessions on loopback, the admin API over a real
+//! socket, bundles run by tract.
+
+use hcswarm_bundle::fixtures::{FixtureSpec, write_fixture_bundle};
+use hcswarm_bundle::onnx::{Activation, Mlp, actor_onnx};
+use hcswarm_bundle::{read_bundle, sha256_hex};
+use hcswarm_core::{
+    ActionMsg, OBSERVATION_LAYOUT_VERSION, ObservationMsg, Task, WIRE_VERSION, WireMessage,
+    observation_size,
+};
+use hcswarm_policy_server::{
+    BatchInput, DropReason, Engine, PolicyServer, ServerConfig, ZenohEndpoints, free_loopback_port,
+    zenoh_config,
+};
+use std::collections::{BTreeMap, HashMap};
+use std::path::{Path, PathBuf};
+use std::time::Duration;
+use tokio::sync::mpsc;
+use tokio::time::timeout;
+use zenoh::qos::CongestionControl;
+
+const SWARM: &str = "test";
+const TOKEN: &str = "s3cret";
+const STEP: Duration = Duration::from_secs(20);
+
+struct Harness {
+    server: Option<PolicyServer>,
+    client: zenoh::Session,
+    http: reqwest::Client,
+    base: String,
+    actions: mpsc::UnboundedReceiver<ActionMsg>,
+    _subscriber: zenoh::pubsub::Subscriber<()>,
+}
+
+fn fixture(root: &Path, spec: &FixtureSpec) -> PathBuf {
+    let dir = root.join(format!("{}-{}", spec.name, spec.version));
+    write_fixture_bundle(&dir, spec).unwrap();
+    dir
+}
+
+async fn start(repository: &Path, initial: Option<PathBuf>, max_upload: usize) -> Harness {
+    let port = free_loopback_port().unwrap();
+    let endpoint = format!("tcp/127.0.0.1:{port}");
+    let mut config = ServerConfig::new(SWARM, repository.to_owned(), TOKEN);
+    config.initial_bundle = initial;
+    config.admin_addr = "127.0.0.1:0".parse().unwrap();
+    config.max_upload_bytes = max_upload;
+    config.zenoh = ZenohEndpoints {
+        listen: vec![endpoint.clone()],
+        connect: vec![],
+    };
+    let server = timeout(STEP, PolicyServer::start(config))
+        .await
+        .unwrap()
+        .unwrap();
+    let client_config = zenoh_config(&ZenohEndpoints {
+        listen: vec![],
+        connect: vec![endpoint],
+    })
+    .unwrap();
+    let client = timeout(STEP, zenoh::open(client_config))
+        .await
+        .unwrap()
+        .unwrap();
+    let (tx, actions) = mpsc::unbounded_channel();
+    let subscriber = client
+        .declare_subscriber(format!("hcswarm/{SWARM}/robot/*/action"))
+        .callback(move |sample| {
+            let msg = ActionMsg::from_bytes(&sample.payload().to_bytes())
+                .expect("server sends valid actions");
+            let _ = tx.send(msg);
+        })
+        .await
+        .unwrap();
+    let base = format!("http://{}", server.admin_addr);
+    let mut h = Harness {
+        server: Some(server),
+        client,
+        http: reqwest::Client::new(),
+        base,
+        actions,
+        _subscriber: subscriber,
+    };
+    h.wait_until_connected().await;
+    h
+}
+
+fn observation(robot: &str, episode: u64, seq: u64, task: Task) -> ObservationMsg {
+    let d = observation_size(task);
+    let salt = robot.bytes().map(u64::from).sum::<u64>();
+    ObservationMsg {
+        wire: WIRE_VERSION,
+        robot: robot.into(),
+        episode,
+        seq,
+        stamp_ns: 0,
+        task,
+        layout: OBSERVATION_LAYOUT_VERSION,
+        obs: (0..d)
+            .map(|i| ((((i as u64 * 31 + seq * 7 + salt * 13) % 101) as f32) / 50.0) - 1.0)
+            .collect(),
+    }
+}
+
+impl Harness {
+    fn server(&self) -> &PolicyServer {
+        self.server.as_ref().unwrap()
+    }
+
+    async fn publish(&self, msg: &ObservationMsg) {
+        let key = format!("hcswarm/{SWARM}/robot/{}/obs", msg.robot);
+        self.client
+            .put(key, msg.to_bytes())
+            .congestion_control(CongestionControl::Block)
+            .await
+            .unwrap();
+    }
+
+    /// Publishes probe observations until the server has received one: Zenoh has connected.
+    async fn wait_until_connected(&mut self) {
+        let deadline = tokio::time::Instant::now() + STEP;
+        let mut seq = 0;
+        while self.server().metrics().observations.get() == 0 {
+            assert!(
+                tokio::time::Instant::now() < deadline,
+                "the server never heard the client"
+            );
+            self.publish(&observation("probe", 0, seq, Task::Rendezvous))
+                .await;
+            seq += 1;
+            tokio::time::sleep(Duration::from_millis(50)).await;
+        }
+        // Let stray probe answers arrive, then forget them.
+        tokio::time::sleep(Duration::from_millis(200)).await;
+        while self.actions.try_recv().is_ok() {}
+    }
+
+    async fn collect(&mut self, count: usize) -> Vec<ActionMsg> {
+        let mut out = Vec::with_capacity(count);
+        while out.len() < count {
+            match timeout(STEP, self.actions.recv()).await {
+                Ok(Some(a)) => out.push(a),
+                _ => panic!("only {} of {count} actions arrived", out.len()),
+            }
+        }
+        out
+    }
+
+    async fn upload(
+        &self,
+        name: &str,
+        version: &str,
+        files: &[(String, Vec<u8>)],
+        token: Option<&str>,
+    ) -> (u16, serde_json::Value) {
+        let mut form = reqwest::multipart::Form::new();
+        for (file, bytes) in files {
+            form = form.part(
+                file.clone(),
+                reqwest::multipart::Part::bytes(bytes.clone()).file_name(file.clone()),
+            );
+        }
+        let mut req = self
+            .http
+            .post(format!(
+                "{}/v2/repository/models/{name}/versions/{version}",
+                self.base
+            ))
+            .multipart(form);
+        if let Some(t) = token {
+            req = req.bearer_auth(t);
+        }
+        let resp = timeout(STEP, req.send()).await.unwrap().unwrap();
+        let status = resp.status().as_u16();
+        (status, resp.json().await.unwrap_or(serde_json::Value::Null))
+    }
+
+    async fn post(&self, path: &str) -> (u16, serde_json::Value) {
+        let resp = timeout(
+            STEP,
+            self.http
+                .post(format!("{}{path}", self.base))
+                .bearer_auth(TOKEN)
+                .send(),
+        )
+        .await
+        .unwrap()
+        .unwrap();
+        let status = resp.status().as_u16();
+        (status, resp.json().await.unwrap_or(serde_json::Value::Null))
+    }
+
+    async fn get(&self, path: &str) -> (u16, String) {
+        let resp = timeout(STEP, self.http.get(format!("{}{path}", self.base)).send())
+            .await
+            .unwrap()
+            .unwrap();
+        (resp.status().as_u16(), resp.text().await.unwrap())
+    }
+
+    async fn stop(&mut self) {
+        if let Some(server) = self.server.take() {
+            timeout(STEP, server.shutdown()).await.unwrap();
+        }
+    }
+}
+
+/// A bundle's files as an upload: manifest.json plus every listed file.
+fn bundle_files(dir: &Path) -> Vec<(String, Vec<u8>)> {
+    let mut files = vec![(
+        "manifest.json".to_owned(),
+        std::fs::read(dir.join("manifest.json")).unwrap(),
+    )];
+    let bundle = read_bundle(dir).unwrap();
+    files.extend(bundle.files.into_iter());
+    files
+}
+
+/// Expected actions computed one observation at a time, straight through tract.
+fn expected_actions(
+    bundle_dir: &Path,
+    per_robot: &BTreeMap<String, Vec<ObservationMsg>>,
+) -> HashMap<(String, u64), [f32; 2]> {
+    let bundle = read_bundle(bundle_dir).unwrap();
+    let engine = Engine::load(&bundle, None).unwrap();
+    let h = bundle.manifest.history;
+    let mut out = HashMap::new();
+    for (robot, msgs) in per_robot {
+        let mut rows: Vec<Vec<f32>> = Vec::new();
+        for m in msgs {
+            if rows.is_empty() {
+                rows = vec![m.obs.clone(); h];
+            } else {
+                rows.insert(0, m.obs.clone());
+                rows.truncate(h);
+            }
+            let history: Vec<f32> = rows.concat();
+            let result = engine
+                .infer(
+                    0,
+                    &BatchInput {
+                        obs: &m.obs,
+                        history: &history,
+                        batch: 1,
+                    },
+                )
+                .unwrap();
+            out.insert((robot.clone(), m.seq), result.actions[0]);
+        }
+    }
+    out
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn answers_every_observation_exactly_once_with_the_bundles_action() {
+    let dir = tempfile::tempdir().unwrap();
+    let v1 = fixture(
+        dir.path(),
+        &FixtureSpec::hcmarl("rdv", "1", Task::Rendezvous, 11),
+    );
+    let mut h = start(&dir.path().join("repo"), Some(v1.clone()), 1 << 20).await;
+    let robots = ["r0", "r1", "r2"];
+    let steps = 200;
+    let mut sent: BTreeMap<String, Vec<ObservationMsg>> = BTreeMap::new();
+    for seq in 0..steps {
+        for r in robots {
+            let msg = observation(r, 1, seq, Task::Rendezvous);
+            h.publish(&msg).await;
+            sent.entry(r.to_owned()).or_default().push(msg);
+        }
+    }
+    let actions = h.collect(robots.len() * steps as usize).await;
+    let mut seen = HashMap::new();
+    for a in &actions {
+        assert_eq!((a.bundle.as_str(), a.bundle_version.as_str()), ("rdv", "1"));
+        assert_eq!(a.classes.len(), 3, "one class per consensus layer");
+        assert!(
+            seen.insert((a.robot.clone(), a.seq), a.action).is_none(),
+            "duplicate answer {}/{}",
+            a.robot,
+            a.seq
+        );
+    }
+    tokio::time::sleep(Duration::from_millis(300)).await;
+    assert!(
+        h.actions.try_recv().is_err(),
+        "more actions than observations"
+    );
+    let expected = expected_actions(&v1, &sent);
+    assert_eq!(seen.len(), expected.len());
+    for (key, want) in &expected {
+        let got = seen[key];
+        for j in 0..2 {
+            assert!(
+                (got[j] - want[j]).abs() <= 1e-5,
+                "{key:?}: {got:?} vs {want:?}"
+            );
+        }
+    }
+    let metrics = h.get("/metrics").await.1;
+    assert!(
+        metrics.contains("hcswarm_policy_inference_seconds_bucket"),
+        "{metrics}"
+    );
+    h.stop().await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn hot_swap_and_rollback_under_load_lose_nothing() {
+    let dir = tempfile::tempdir().unwrap();
+    let v1 = fixture(
+        dir.path(),
+        &FixtureSpec::hcmarl("rdv", "1", Task::Rendezvous, 1),
+    );
+    let v2 = fixture(
+        dir.path(),
+        &FixtureSpec::hcmarl("rdv", "2", Task::Rendezvous, 2),
+    );
+    let mut h = start(&dir.path().join("repo"), Some(v1), 1 << 20).await;
+
+    // Stream observations from a second task while the admin calls run.
+    let publisher = h.client.clone();
+    let streaming = tokio::spawn(async move {
+        for seq in 0..600u64 {
+            for r in ["a", "b"] {
+                let msg = observation(r, 1, seq, Task::Rendezvous);
+                publisher
+                    .put(format!("hcswarm/{SWARM}/robot/{r}/obs"), msg.to_bytes())
+                    .congestion_control(CongestionControl::Block)
+                    .await
+                    .unwrap();
+            }
+            tokio::time::sleep(Duration::from_micros(500)).await;
+        }
+    });
+    tokio::time::sleep(Duration::from_millis(60)).await;
+    let (status, body) = h.upload("rdv", "2", &bundle_files(&v2), Some(TOKEN)).await;
+    assert_eq!(status, 201, "{body}");
+    let (status, body) = h
+        .post("/v2/repository/models/rdv/versions/2/activate")
+        .await;
+    assert_eq!(status, 200, "{body}");
+    assert_eq!(body["active"]["version"], "2");
+    tokio::time::sleep(Duration::from_millis(60)).await;
+    let (status, body) = h.post("/v2/repository/rollback").await;
+    assert_eq!(status, 200, "{body}");
+    assert_eq!(body["active"]["version"], "1");
+    timeout(STEP, streaming).await.unwrap().unwrap();
+
+    let actions = h.collect(1200).await;
+    let mut versions: HashMap<String, Vec<(u64, String)>> = HashMap::new();
+    for a in actions {
+        versions
+            .entry(a.robot.clone())
+            .or_default()
+            .push((a.seq, a.bundle_version.clone()));
+    }
+    for (robot, mut v) in versions {
+        v.sort();
+        let seqs: Vec<u64> = v.iter().map(|x| x.0).collect();
+        assert_eq!(
+            seqs,
+            (0..600).collect::<Vec<_>>(),
+            "robot {robot}: every observation answered once"
+        );
+        let mut switches: Vec<String> = v.iter().map(|x| x.1.clone()).collect();
+        switches.dedup();
+        assert_eq!(
+            switches,
+            ["1", "2", "1"],
+            "robot {robot}: one switch to v2, one back"
+        );
+    }
+    assert_eq!(h.server().active(), Some(("rdv".into(), "1".into())));
+    h.stop().await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn bad_uploads_are_refused_and_the_active_bundle_keeps_serving() {
+    let dir = tempfile::tempdir().unwrap();
+    let v1 = fixture(
+        dir.path(),
+        &FixtureSpec::mappo("nav", "1", Task::Navigation, 5),
+    );
+    let mut h = start(&dir.path().join("repo"), Some(v1.clone()), 256 << 10).await;
+    let good = fixture(
+        dir.path(),
+        &FixtureSpec::mappo("nav", "2", Task::Navigation, 6),
+    );
+    let good_files = bundle_files(&good);
+
+    // Rewrites one file and, unless `keep_checksum`, the manifest's checksum of it.
+    let tamper = |file: &str, bytes: Vec<u8>, fix_checksum: bool| -> Vec<(String, Vec<u8>)> {
+        let mut files = good_files.clone();
+        let mut manifest: serde_json::Value = serde_json::from_slice(&files[0].1).unwrap();
+        if fix_checksum {
+            manifest["files"][file] = sha256_hex(&bytes).into();
+        }
+        files[0].1 = serde_json::to_vec(&manifest).unwrap();
+        for f in files.iter_mut().filter(|f| f.0 == file) {
+            f.1 = bytes.clone();
+        }
+        files
+    };
+    let with_manifest = |edit: &dyn Fn(&mut serde_json::Value)| -> Vec<(String, Vec<u8>)> {
+        let mut files = good_files.clone();
+        let mut manifest: serde_json::Value = serde_json::from_slice(&files[0].1).unwrap();
+        edit(&mut manifest);
+        files[0].1 = serde_json::to_vec(&manifest).unwrap();
+        files
+    };
+    let obs_dim = observation_size(Task::Navigation);
+    let narrow = actor_onnx(
+        20,
+        None,
+        &Mlp::seeded(&[20, 16, 2], Activation::Relu, Some(Activation::Tanh), 1),
+    );
+    // NaN weights: refused by the weight scan.
+    let mut nan_mlp = Mlp::seeded(
+        &[obs_dim, 16, 2],
+        Activation::Relu,
+        Some(Activation::Tanh),
+        1,
+    );
+    nan_mlp.layers[1].bias[0] = f32::NAN;
+    let nan_actor = actor_onnx(obs_dim, None, &nan_mlp);
+    // Finite weights that overflow to infinity at run time: refused by the trial inference.
+    let mut inf_mlp = Mlp::seeded(&[obs_dim, 16, 2], Activation::Relu, None, 1);
+    inf_mlp.layers[0].bias.iter_mut().for_each(|b| *b = 3e38);
+    inf_mlp.layers[1].weight.iter_mut().for_each(|w| *w = 3e38);
+    let inf_actor = actor_onnx(obs_dim, None, &inf_mlp);
+    let missing: Vec<(String, Vec<u8>)> = good_files
+        .iter()
+        .filter(|f| f.0 != "actor.onnx")
+        .cloned()
+        .collect();
+    let mut huge = good_files.clone();
+    huge.push(("padding.bin".into(), vec![7u8; 512 << 10]));
+
+    let cases: Vec<(&str, Vec<(String, Vec<u8>)>, Option<&str>, u16, &str)> = vec![
+        (
+            "no token",
+            good_files.clone(),
+            None,
+            401,
+            "missing bearer token",
+        ),
+        (
+            "wrong token",
+            good_files.clone(),
+            Some("guess"),
+            401,
+            "wrong bearer token",
+        ),
+        (
+            "corrupt onnx",
+            tamper(
+                "actor.onnx",
+                b"\x08\x01garbage that is no protobuf".to_vec(),
+                true,
+            ),
+            Some(TOKEN),
+            422,
+            "not a valid ONNX model",
+        ),
+        (
+            "wrong input shape",
+            tamper("actor.onnx", narrow, true),
+            Some(TOKEN),
+            422,
+            "shape",
+        ),
+        (
+            "wrong observation version",
+            with_manifest(&|m| m["observation"]["layout"] = 99.into()),
+            Some(TOKEN),
+            422,
+            "layout 99",
+        ),
+        (
+            "nan weights",
+            tamper("actor.onnx", nan_actor, true),
+            Some(TOKEN),
+            422,
+            "not all finite",
+        ),
+        (
+            "non-finite output",
+            tamper("actor.onnx", inf_actor, true),
+            Some(TOKEN),
+            422,
+            "finite and in [-1, 1]",
+        ),
+        (
+            "checksum mismatch",
+            tamper("actor.onnx", b"other bytes".to_vec(), false),
+            Some(TOKEN),
+            400,
+            "checksum mismatch",
+        ),
+        (
+            "missing file",
+            missing,
+            Some(TOKEN),
+            400,
+            "no file actor.onnx",
+        ),
+        (
+            "over the limit",
+            huge,
+            Some(TOKEN),
+            413,
+            "exceeds the limit",
+        ),
+        (
+            "existing version",
+            bundle_files(&v1),
+            Some(TOKEN),
+            409,
+            "already exists",
+        ),
+    ];
+    for (what, files, token, status, message) in cases {
+        let version = if what == "existing version" { "1" } else { "2" };
+        let (got, body) = h.upload("nav", version, &files, token).await;
+        assert_eq!(got, status, "{what}: {body}");
+        let error = body["error"].as_str().unwrap_or_default();
+        assert!(
+            error.contains(message),
+            "{what}: {error:?} should mention {message:?}"
+        );
+        // Still serving the original bundle.
+        h.publish(&observation("scout", 3, 0, Task::Navigation))
+            .await;
+        let answer = h.collect(1).await.remove(0);
+        assert_eq!(answer.bundle_version, "1", "{what}");
+    }
+    let (status, index) = h.get("/v2/repository/index").await;
+    assert_eq!(status, 200);
+    let index: serde_json::Value = serde_json::from_str(&index).unwrap();
+    assert_eq!(
+        index.as_array().unwrap().len(),
+        1,
+        "no refused upload was stored: {index}"
+    );
+    assert!(
+        std::fs::read_dir(dir.path().join("repo/incoming"))
+            .unwrap()
+            .next()
+            .is_none(),
+        "staging cleaned up"
+    );
+
+    // Malformed and wrong-version messages are dropped and counted.
+    h.client
+        .put(
+            format!("hcswarm/{SWARM}/robot/x/obs"),
+            b"not msgpack".to_vec(),
+        )
+        .await
+        .unwrap();
+    let mut old = observation("x", 0, 0, Task::Navigation);
+    old.wire = 0;
+    h.client
+        .put(format!("hcswarm/{SWARM}/robot/x/obs"), old.to_bytes())
+        .await
+        .unwrap();
+    let wrong_task = observation("x", 0, 1, Task::Rendezvous);
+    h.publish(&wrong_task).await;
+    tokio::time::sleep(Duration::from_millis(400)).await;
+    let m = h.server().metrics();
+    assert_eq!(m.dropped(DropReason::Malformed), 1);
+    assert_eq!(m.dropped(DropReason::WireVersion), 1);
+    assert!(m.dropped(DropReason::Mismatch) >= 1);
+    h.stop().await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn restart_keeps_the_repository_and_the_active_version() {
+    let dir = tempfile::tempdir().unwrap();
+    let repo = dir.path().join("repo");
+    let v1 = fixture(
+        dir.path(),
+        &FixtureSpec::hcmarl("pp", "1", Task::PredatorPrey, 3),
+    );
+    let v2 = fixture(
+        dir.path(),
+        &FixtureSpec::hcmarl("pp", "2", Task::PredatorPrey, 4),
+    );
+    let mut h = start(&repo, Some(v1), 1 << 20).await;
+    let (status, body) = h.upload("pp", "2", &bundle_files(&v2), Some(TOKEN)).await;
+    assert_eq!(status, 201, "{body}");
+    let (status, _) = h.post("/v2/repository/models/pp/versions/2/activate").await;
+    assert_eq!(status, 200);
+    // The active version cannot be deleted; the inactive one can.
+    let resp = h
+        .http
+        .delete(format!("{}/v2/repository/models/pp/versions/2", h.base))
+        .bearer_auth(TOKEN)
+        .send()
+        .await
+        .unwrap();
+    assert_eq!(resp.status().as_u16(), 409);
+    h.stop().await;
+
+    let mut h = start(&repo, None, 1 << 20).await;
+    assert_eq!(h.server().active(), Some(("pp".into(), "2".into())));
+    let (status, ready) = h.get("/v2/health/ready").await;
+    assert_eq!(status, 200, "{ready}");
+    h.publish(&observation("r", 0, 0, Task::PredatorPrey)).await;
+    assert_eq!(h.collect(1).await[0].bundle_version, "2");
+    let (status, body) = h.post("/v2/repository/rollback").await;
+    assert_eq!(
+        (status, body["active"]["version"].as_str()),
+        (200, Some("1")),
+        "history survived the restart"
+    );
+    let resp = h
+        .http
+        .delete(format!("{}/v2/repository/models/pp/versions/2", h.base))
+        .bearer_auth(TOKEN)
+        .send()
+        .await
+        .unwrap();
+    assert_eq!(resp.status().as_u16(), 204);
+    h.stop().await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn health_index_and_openapi_describe_the_api() {
+    let dir = tempfile::tempdir().unwrap();
+    let mut h = start(&dir.path().join("repo"), None, 1 << 20).await;
+    assert_eq!(h.get("/v2/health/live").await.0, 200);
+    assert_eq!(h.get("/v2/health/ready").await.0, 503, "nothing active yet");
+    let (status, doc) = h.get("/openapi.json").await;
+    assert_eq!(status, 200);
+    let doc: serde_json::Value = serde_json::from_str(&doc).unwrap();
+    for path in [
+        "/v2",
+        "/v2/health/live",
+        "/v2/health/ready",
+        "/v2/repository/index",
+        "/v2/repository/models/{name}/versions/{version}",
+        "/v2/repository/models/{name}/versions/{version}/activate",
+        "/v2/repository/rollback",
+        "/metrics",
+        "/openapi.json",
+    ] {
+        assert!(doc["paths"].get(path).is_some(), "OpenAPI lacks {path}");
+    }
+    let (status, body) = h.post("/v2/repository/rollback").await;
+    assert_eq!(status, 404, "{body}");
+    let (status, body) = h
+        .post("/v2/repository/models/none/versions/1/activate")
+        .await;
+    assert_eq!(status, 404, "{body}");
+    assert!(body["error"].as_str().unwrap().contains("does not exist"));
+    h.stop().await;
+}

@@ -22,6 +22,10 @@ enum Command {
     Demo(command::demo::DemoArgs),
     /// Run episodes of a task in the simulator and report steps to complete.
     Sim(command::sim::SimArgs),
+    /// Serve a swarm's robots with the active bundle over Zenoh, with the admin API.
+    PolicyServer(command::policy_server::PolicyServerArgs),
+    /// Talk to a policy server's admin API; write fixture bundles.
+    Models(command::models::ModelsArgs),
 }
 
 fn main() -> ExitCode {
@@ -34,6 +38,8 @@ fn main() -> ExitCode {
     let result = match cli.command {
         Command::Demo(args) => command::demo::run(args),
         Command::Sim(args) => command::sim::run(args),
+        Command::PolicyServer(args) => command::policy_server::run(args),
+        Command::Models(args) => command::models::run(args),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

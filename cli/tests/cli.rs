@@ -11,7 +11,18 @@ fn hcswarm(args: &[&str]) -> std::process::Output {
 
 #[test]
 fn every_subcommand_documents_its_defaults() {
-    for sub in ["demo", "sim"] {
+    for sub in ["demo", "sim", "policy-server", "models"] {
+        // Every nested subcommand must build (clap checks argument names when it does).
+        if sub == "models" {
+            for nested in ["list", "push", "activate", "rollback", "delete", "fixture"] {
+                let out = hcswarm(&[sub, nested, "--help"]);
+                assert!(
+                    out.status.success(),
+                    "models {nested} --help: {}",
+                    String::from_utf8_lossy(&out.stderr)
+                );
+            }
+        }
         let out = hcswarm(&[sub, "--help"]);
         assert!(out.status.success());
         let text = String::from_utf8_lossy(&out.stdout);
@@ -84,5 +95,146 @@ fn demo_writes_its_pictures() {
     let summary: serde_json::Value =
         serde_json::from_slice(&std::fs::read(dir.join("summary.json")).unwrap()).unwrap();
     assert_eq!(summary.as_array().unwrap().len(), 3);
+    std::fs::remove_dir_all(dir).ok();
+}
+
+fn free_port() -> u16 {
+    std::net::TcpListener::bind("127.0.0.1:0")
+        .unwrap()
+        .local_addr()
+        .unwrap()
+        .port()
+}
+
+/// Kills the child process when dropped, so a failing test leaves no server behind.
+struct Child(std::process::Child);
+
+impl Drop for Child {
+    fn drop(&mut self) {
+        let _ = self.0.kill();
+        let _ = self.0.wait();
+    }
+}
+
+#[test]
+fn models_client_drives_a_real_policy_server() {
+    let dir = std::env::temp_dir().join(format!("hcswarm-models-test-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    let v1 = dir.join("v1");
+    let v2 = dir.join("v2");
+    for (path, version) in [(&v1, "1"), (&v2, "2")] {
+        let out = hcswarm(&[
+            "models",
+            "fixture",
+            "--out",
+            path.to_str().unwrap(),
+            "--name",
+            "fx",
+            "--bundle-version",
+            version,
+        ]);
+        assert!(
+            out.status.success(),
+            "{}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+    }
+    let admin = format!("127.0.0.1:{}", free_port());
+    let server_url = format!("http://{admin}");
+    let listen = format!("tcp/127.0.0.1:{}", free_port());
+    let _server = Child(
+        Command::new(env!("CARGO_BIN_EXE_hcswarm"))
+            .args([
+                "policy-server",
+                "--bundle",
+                v1.to_str().unwrap(),
+                "--admin",
+                &admin,
+                "--token",
+                "tok",
+            ])
+            .args([
+                "--swarm",
+                "cli",
+                "--listen",
+                &listen,
+                "--repository",
+                dir.join("repo").to_str().unwrap(),
+            ])
+            .stdout(std::process::Stdio::null())
+            .stderr(std::process::Stdio::null())
+            .spawn()
+            .unwrap(),
+    );
+    let deadline = std::time::Instant::now() + std::time::Duration::from_secs(30);
+    loop {
+        let out = hcswarm(&["models", "list", "--server", &server_url]);
+        if out.status.success() {
+            let list: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+            assert_eq!(list[0]["version"], "1");
+            assert_eq!(list[0]["active"], true);
+            break;
+        }
+        assert!(
+            std::time::Instant::now() < deadline,
+            "policy server did not come up"
+        );
+        std::thread::sleep(std::time::Duration::from_millis(200));
+    }
+    let out = hcswarm(&[
+        "models",
+        "push",
+        v2.to_str().unwrap(),
+        "--activate",
+        "--server",
+        &server_url,
+        "--token",
+        "nope",
+    ]);
+    assert!(!out.status.success());
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        err.contains("401") && err.contains("wrong bearer token"),
+        "{err}"
+    );
+    let out = hcswarm(&[
+        "models",
+        "push",
+        v2.to_str().unwrap(),
+        "--activate",
+        "--server",
+        &server_url,
+        "--token",
+        "tok",
+    ]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let body: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    assert_eq!(body["active"]["version"], "2");
+    let out = hcswarm(&[
+        "models",
+        "rollback",
+        "--server",
+        &server_url,
+        "--token",
+        "tok",
+    ]);
+    assert!(out.status.success());
+    let out = hcswarm(&[
+        "models",
+        "delete",
+        "fx",
+        "1",
+        "--server",
+        &server_url,
+        "--token",
+        "tok",
+    ]);
+    assert!(!out.status.success(), "the active bundle cannot be deleted");
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(err.contains("is active"), "{err}");
     std::fs::remove_dir_all(dir).ok();
 }

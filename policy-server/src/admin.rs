@@ -206,7 +206,17 @@ async fn model_upload(
     multipart: Result<Multipart, axum::extract::multipart::MultipartRejection>,
 ) -> ApiResult<(StatusCode, Json<serde_json::Value>)> {
     state.service.metrics.admin_requests.inc();
-    authorize(&state, &headers)?;
+    if let Err(e) = authorize(&state, &headers) {
+        // Read the body (bounded by the upload limit) before answering, so the client sees
+        // the 401 rather than a connection closed in the middle of its upload.
+        if let Ok(mut multipart) = multipart {
+            while let Ok(Some(field)) = multipart.next_field().await {
+                let _ = field.bytes().await;
+            }
+        }
+        state.service.metrics.refusals.inc();
+        return Err(e);
+    }
     let _guard = state.lock.try_lock().map_err(|_| busy())?;
     let result = upload(&state, &name, &version, query.activate, multipart).await;
     if result.is_err() {

@@ -205,6 +205,9 @@ impl Harness {
     }
 }
 
+/// Files of an upload: name and bytes.
+type Files = Vec<(String, Vec<u8>)>;
+
 /// A bundle's files as an upload: manifest.json plus every listed file.
 fn bundle_files(dir: &Path) -> Vec<(String, Vec<u8>)> {
     let mut files = vec![(
@@ -212,7 +215,7 @@ fn bundle_files(dir: &Path) -> Vec<(String, Vec<u8>)> {
         std::fs::read(dir.join("manifest.json")).unwrap(),
     )];
     let bundle = read_bundle(dir).unwrap();
-    files.extend(bundle.files.into_iter());
+    files.extend(bundle.files);
     files
 }
 
@@ -437,7 +440,7 @@ async fn bad_uploads_are_refused_and_the_active_bundle_keeps_serving() {
     let mut huge = good_files.clone();
     huge.push(("padding.bin".into(), vec![7u8; 512 << 10]));
 
-    let cases: Vec<(&str, Vec<(String, Vec<u8>)>, Option<&str>, u16, &str)> = vec![
+    let cases: Vec<(&str, Files, Option<&str>, u16, &str)> = vec![
         (
             "no token",
             good_files.clone(),

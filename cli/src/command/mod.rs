@@ -1,5 +1,7 @@
 //! One module per subcommand.
 
 pub mod demo;
+pub mod models;
+pub mod policy_server;
 mod safe_team;
 pub mod sim;

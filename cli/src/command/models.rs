@@ -1,0 +1,162 @@
+//! `hcswarm models`: the policy server's admin client, and fixture bundles.
+
+use anyhow::{Context, Result, bail};
+use clap::{Args, Subcommand};
+use hcswarm_bundle::fixtures::{FixtureSpec, write_fixture_bundle};
+use hcswarm_bundle::read_bundle;
+use hcswarm_core::Task;
+use std::path::PathBuf;
+
+#[derive(Args, Debug)]
+pub struct ModelsArgs {
+    /// Policy server admin URL.
+    #[arg(long, global = true, default_value = "http://127.0.0.1:8686")]
+    pub server: String,
+    /// Bearer token for mutating calls.
+    #[arg(
+        long,
+        global = true,
+        env = "HCSWARM_TOKEN",
+        hide_env_values = true,
+        default_value = ""
+    )]
+    pub token: String,
+    #[command(subcommand)]
+    pub command: ModelsCommand,
+}
+
+#[derive(Subcommand, Debug)]
+pub enum ModelsCommand {
+    /// List the repository's bundles.
+    List,
+    /// Upload a bundle directory (validated by the server before it is stored).
+    Push {
+        dir: PathBuf,
+        /// Activate it once stored.
+        #[arg(long)]
+        activate: bool,
+    },
+    /// Make a stored bundle the active one.
+    Activate {
+        name: String,
+        #[arg(value_name = "VERSION")]
+        bundle_version: String,
+    },
+    /// Return to the previously active bundle.
+    Rollback,
+    /// Delete an inactive bundle.
+    Delete {
+        name: String,
+        #[arg(value_name = "VERSION")]
+        bundle_version: String,
+    },
+    /// Write an untrained bundle with seeded weights (for trying the server; its actions mean nothing).
+    Fixture {
+        /// Output directory.
+        #[arg(long)]
+        out: PathBuf,
+        #[arg(long, default_value = "rendezvous")]
+        task: Task,
+        #[arg(long, default_value = "fixture")]
+        name: String,
+        #[arg(long, default_value = "1")]
+        bundle_version: String,
+        /// Without a consensus model (MAPPO-shaped).
+        #[arg(long)]
+        no_consensus: bool,
+        #[arg(long, default_value_t = 1)]
+        seed: u64,
+    },
+}
+
+pub fn run(args: ModelsArgs) -> Result<()> {
+    let client = reqwest::blocking::Client::new();
+    let base = args.server.trim_end_matches('/');
+    let answer = |resp: reqwest::Result<reqwest::blocking::Response>| -> Result<serde_json::Value> {
+        let resp = resp.with_context(|| format!("reaching the policy server at {base}"))?;
+        let status = resp.status();
+        let body: serde_json::Value = resp.json().unwrap_or(serde_json::Value::Null);
+        if !status.is_success() {
+            let message = body["error"].as_str().unwrap_or("no error message");
+            bail!("server refused ({status}): {message}");
+        }
+        Ok(body)
+    };
+    let body = match args.command {
+        ModelsCommand::List => answer(client.get(format!("{base}/v2/repository/index")).send())?,
+        ModelsCommand::Push { dir, activate } => {
+            let bundle = read_bundle(&dir)
+                .with_context(|| format!("reading the bundle in {}", dir.display()))?;
+            let manifest = std::fs::read(dir.join("manifest.json"))?;
+            let mut form = reqwest::blocking::multipart::Form::new().part(
+                "manifest.json",
+                reqwest::blocking::multipart::Part::bytes(manifest).file_name("manifest.json"),
+            );
+            for (name, bytes) in bundle.files {
+                form = form.part(
+                    name.clone(),
+                    reqwest::blocking::multipart::Part::bytes(bytes).file_name(name),
+                );
+            }
+            let m = &bundle.manifest;
+            answer(
+                client
+                    .post(format!(
+                        "{base}/v2/repository/models/{}/versions/{}?activate={activate}",
+                        m.name, m.version
+                    ))
+                    .bearer_auth(&args.token)
+                    .multipart(form)
+                    .send(),
+            )?
+        }
+        ModelsCommand::Activate {
+            name,
+            bundle_version: version,
+        } => answer(
+            client
+                .post(format!(
+                    "{base}/v2/repository/models/{name}/versions/{version}/activate"
+                ))
+                .bearer_auth(&args.token)
+                .send(),
+        )?,
+        ModelsCommand::Rollback => answer(
+            client
+                .post(format!("{base}/v2/repository/rollback"))
+                .bearer_auth(&args.token)
+                .send(),
+        )?,
+        ModelsCommand::Delete {
+            name,
+            bundle_version: version,
+        } => answer(
+            client
+                .delete(format!(
+                    "{base}/v2/repository/models/{name}/versions/{version}"
+                ))
+                .bearer_auth(&args.token)
+                .send(),
+        )?,
+        ModelsCommand::Fixture {
+            out,
+            task,
+            name,
+            bundle_version: version,
+            no_consensus,
+            seed,
+        } => {
+            let spec = if no_consensus {
+                FixtureSpec::mappo(&name, &version, task, seed)
+            } else {
+                FixtureSpec::hcmarl(&name, &version, task, seed)
+            };
+            let manifest = write_fixture_bundle(&out, &spec)?;
+            serde_json::json!({ "written": out, "name": manifest.name, "version": manifest.version, "untrained": true })
+        }
+    };
+    if !body.is_null() {
+        println!("{}", serde_json::to_string_pretty(&body)?);
+    }
+    Ok(())
+}

@@ -1,0 +1,72 @@
+//! `hcswarm policy-server`: serve a swarm's robots until interrupted.
+
+use anyhow::{Context, Result};
+use clap::Args;
+use hcswarm_policy_server::{PolicyServer, ServerConfig, ZenohEndpoints};
+use std::net::SocketAddr;
+use std::path::PathBuf;
+
+#[derive(Args, Debug)]
+pub struct PolicyServerArgs {
+    /// A bundle directory to push into the repository and activate at start-up.
+    #[arg(long)]
+    pub bundle: Option<PathBuf>,
+    /// Admin API address (loopback by default; expose it only behind a proxy you trust).
+    #[arg(long, default_value = "127.0.0.1:8686")]
+    pub admin: SocketAddr,
+    /// Bearer token for mutating admin calls.
+    #[arg(long, env = "HCSWARM_TOKEN", hide_env_values = true)]
+    pub token: String,
+    /// Swarm whose robots to serve.
+    #[arg(long, default_value = "default")]
+    pub swarm: String,
+    /// Robots to serve, comma-separated; every robot of the swarm when absent.
+    #[arg(long, value_delimiter = ',')]
+    pub robots: Option<Vec<String>>,
+    /// Repository directory; it keeps bundles and the active choice across restarts.
+    #[arg(long, default_value = "policy-repository")]
+    pub repository: PathBuf,
+    /// Zenoh endpoints to listen on.
+    #[arg(long, default_value = "tcp/127.0.0.1:7447")]
+    pub listen: Vec<String>,
+    /// Zenoh endpoints to connect to.
+    #[arg(long)]
+    pub connect: Vec<String>,
+    /// Largest upload accepted, in MiB.
+    #[arg(long, default_value_t = 64)]
+    pub max_upload_mib: usize,
+}
+
+pub fn run(args: PolicyServerArgs) -> Result<()> {
+    let mut config = ServerConfig::new(&args.swarm, args.repository, &args.token);
+    config.initial_bundle = args.bundle;
+    config.admin_addr = args.admin;
+    config.robots = args.robots;
+    config.max_upload_bytes = args.max_upload_mib << 20;
+    config.zenoh = ZenohEndpoints {
+        listen: args.listen,
+        connect: args.connect,
+    };
+    let runtime = tokio::runtime::Runtime::new().context("starting the async runtime")?;
+    runtime.block_on(async move {
+        let server = PolicyServer::start(config)
+            .await
+            .context("starting the policy server")?;
+        match server.active() {
+            Some((name, version)) => println!(
+                "serving {name}/{version}; admin API on http://{}",
+                server.admin_addr
+            ),
+            None => println!(
+                "no active bundle yet; push one to http://{}",
+                server.admin_addr
+            ),
+        }
+        tokio::signal::ctrl_c()
+            .await
+            .context("waiting for Ctrl-C")?;
+        println!("shutting down");
+        server.shutdown().await;
+        Ok(())
+    })
+}

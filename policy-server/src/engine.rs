@@ -3,7 +3,7 @@
 
 use hcswarm_bundle::{BundleFiles, Manifest};
 use prost::Message;
-use std::sync::Arc;
+use std::sync::{Arc, Mutex};
 use tract_onnx::pb::{ModelProto, tensor_shape_proto::dimension::Value as DimValue, type_proto};
 use tract_onnx::prelude::*;
 
@@ -43,8 +43,14 @@ pub struct BatchOutput {
 /// A bundle ready to serve.
 pub struct Engine {
     manifest: Manifest,
-    consensus: Option<Plan>,
-    actors: Vec<Plan>,
+    /// Execution states of the consensus and actor plans, reused across calls so a call
+    /// allocates no plan state (the lock is uncontended: one inference thread).
+    states: Mutex<States>,
+}
+
+struct States {
+    consensus: Option<TypedSimpleState>,
+    actors: Vec<TypedSimpleState>,
 }
 
 /// Shape of a graph input or output as the ONNX file declares it: `None` for a symbolic dim.
@@ -228,10 +234,19 @@ impl Engine {
             )?;
             actors.push(load_plan(&file, bytes)?);
         }
+        let spawn = |plan: &Plan| {
+            plan.spawn().map_err(|e| EngineError::Onnx {
+                file: "model".into(),
+                message: format!("{e:#}"),
+            })
+        };
+        let states = States {
+            consensus: consensus.as_ref().map(spawn).transpose()?,
+            actors: actors.iter().map(spawn).collect::<Result<_, _>>()?,
+        };
         let engine = Self {
             manifest: m.clone(),
-            consensus,
-            actors,
+            states: Mutex::new(states),
         };
         engine.trial(recorded)?;
         Ok(engine)
@@ -249,7 +264,7 @@ impl Engine {
         }
         for (what, obs) in cases {
             let history: Vec<f32> = (0..h).flat_map(|_| obs.iter().copied()).collect();
-            for actor in 0..self.actors.len() {
+            for actor in 0..self.actor_count() {
                 let out = self
                     .infer(
                         actor,
@@ -277,7 +292,7 @@ impl Engine {
 
     /// Number of actor models (one per agent index for HAPPO bundles).
     pub fn actor_count(&self) -> usize {
-        self.actors.len()
+        self.manifest.actors
     }
 
     /// Runs consensus (when present) then actor `actor_index` on a batch.
@@ -292,10 +307,11 @@ impl Engine {
         let obs = Tensor::from_shape(&[b, d], input.obs).map_err(fail)?;
         let mut classes = Vec::new();
         let mut actor_inputs: TVec<TValue> = tvec![obs.into()];
-        if let Some(plan) = &self.consensus {
+        let mut states = self.states.lock().expect("not poisoned");
+        if let Some(state) = states.consensus.as_mut() {
             let h = self.manifest.history;
             let hist = Tensor::from_shape(&[b, h, d], input.history).map_err(fail)?;
-            let out = plan.run(tvec![hist.into()]).map_err(fail)?;
+            let out = state.run(tvec![hist.into()]).map_err(fail)?;
             let cls = out[1].to_plain_array_view::<i64>().map_err(fail)?;
             classes = cls
                 .outer_iter()
@@ -303,11 +319,9 @@ impl Engine {
                 .collect();
             actor_inputs.push(out[0].clone());
         }
-        let plan = self
-            .actors
-            .get(actor_index % self.actors.len())
-            .expect("at least one actor");
-        let out = plan.run(actor_inputs).map_err(fail)?;
+        let n = states.actors.len();
+        let state = &mut states.actors[actor_index % n];
+        let out = state.run(actor_inputs).map_err(fail)?;
         let action = out[0].to_plain_array_view::<f32>().map_err(fail)?;
         let actions = action.outer_iter().map(|row| [row[0], row[1]]).collect();
         Ok(BatchOutput { actions, classes })

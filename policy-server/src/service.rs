@@ -281,6 +281,8 @@ impl Worker {
                 .session
                 .declare_publisher(key)
                 .congestion_control(zenoh::qos::CongestionControl::Block)
+                // Sent at once, not held back for batching: a control loop waits on it.
+                .express(true)
                 .wait();
             match publisher {
                 Ok(p) => {

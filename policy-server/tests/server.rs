@@ -660,3 +660,62 @@ async fn health_index_and_openapi_describe_the_api() {
     assert!(body["error"].as_str().unwrap().contains("does not exist"));
     h.stop().await;
 }
+
+#[test]
+fn bundles_with_one_actor_per_agent_index_use_each_actor() {
+    let dir = tempfile::tempdir().unwrap();
+    let mut spec = FixtureSpec::mappo("happo", "1", Task::Navigation, 8);
+    spec.actors = 3;
+    let path = fixture(dir.path(), &spec);
+    let bundle = read_bundle(&path).unwrap();
+    assert_eq!(
+        bundle.files.len(),
+        3,
+        "actor_0.onnx, actor_1.onnx, actor_2.onnx"
+    );
+    let engine = Engine::load(&bundle, None).unwrap();
+    assert_eq!(engine.actor_count(), 3);
+    let obs = observation("r", 0, 0, Task::Navigation).obs;
+    let (_, actors) = spec.networks();
+    for (i, mlp) in actors.iter().enumerate() {
+        let got = engine
+            .infer(
+                i,
+                &BatchInput {
+                    obs: &obs,
+                    history: &obs,
+                    batch: 1,
+                },
+            )
+            .unwrap()
+            .actions[0];
+        let want = mlp.forward(&obs);
+        assert!(
+            (got[0] - want[0]).abs() <= 1e-5 && (got[1] - want[1]).abs() <= 1e-5,
+            "actor {i}"
+        );
+    }
+    let a0 = engine
+        .infer(
+            0,
+            &BatchInput {
+                obs: &obs,
+                history: &obs,
+                batch: 1,
+            },
+        )
+        .unwrap()
+        .actions[0];
+    let a1 = engine
+        .infer(
+            1,
+            &BatchInput {
+                obs: &obs,
+                history: &obs,
+                batch: 1,
+            },
+        )
+        .unwrap()
+        .actions[0];
+    assert_ne!(a0, a1, "different agent indices run different actors");
+}

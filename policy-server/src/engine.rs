@@ -51,6 +51,9 @@ pub struct Engine {
 struct States {
     consensus: Option<TypedSimpleState>,
     actors: Vec<TypedSimpleState>,
+    /// The same models with the batch fixed to 1: a lone robot's call skips shape work.
+    consensus_one: Option<TypedSimpleState>,
+    actors_one: Vec<TypedSimpleState>,
 }
 
 /// Shape of a graph input or output as the ONNX file declares it: `None` for a symbolic dim.
@@ -137,14 +140,28 @@ fn check_io(
     Ok(())
 }
 
-fn load_plan(file: &str, bytes: &[u8]) -> Result<Plan, EngineError> {
+/// Loads and optimises a model; with `batch_one_inputs`, the inputs are fixed to these
+/// shapes (batch 1), which lets tract drop the symbolic-shape work of each call.
+fn load_plan(
+    file: &str,
+    bytes: &[u8],
+    batch_one_inputs: Option<&[Vec<usize>]>,
+) -> Result<Plan, EngineError> {
     let onnx_err = |e: anyhow::Error| EngineError::Onnx {
         file: file.to_owned(),
         message: format!("{e:#}"),
     };
-    tract_onnx::onnx()
+    let mut model = tract_onnx::onnx()
         .model_for_read(&mut &bytes[..])
-        .map_err(onnx_err)?
+        .map_err(onnx_err)?;
+    if let Some(shapes) = batch_one_inputs {
+        for (i, shape) in shapes.iter().enumerate() {
+            model = model
+                .with_input_fact(i, InferenceFact::dt_shape(f32::datum_type(), shape))
+                .map_err(onnx_err)?;
+        }
+    }
+    model
         .into_optimized()
         .map_err(onnx_err)?
         .into_runnable()
@@ -187,6 +204,7 @@ impl Engine {
         let m = &bundle.manifest;
         let obs = m.observation.size as i64;
         let mut consensus = None;
+        let mut consensus_one = None;
         if let Some(spec) = &m.consensus {
             let file = "consensus.onnx";
             let bytes = bundle.file(file).ok_or_else(|| EngineError::Onnx {
@@ -210,9 +228,15 @@ impl Engine {
                 ],
                 "outputs",
             )?;
-            consensus = Some(load_plan(file, bytes)?);
+            consensus = Some(load_plan(file, bytes, None)?);
+            consensus_one = Some(load_plan(
+                file,
+                bytes,
+                Some(&[vec![1, m.history, m.observation.size]]),
+            )?);
         }
         let mut actors = Vec::new();
+        let mut actors_one = Vec::new();
         for file in m.actor_files() {
             let bytes = bundle.file(&file).ok_or_else(|| EngineError::Onnx {
                 file: file.clone(),
@@ -232,7 +256,12 @@ impl Engine {
                 &[("action", FLOAT, &[None, Some(2)])],
                 "outputs",
             )?;
-            actors.push(load_plan(&file, bytes)?);
+            actors.push(load_plan(&file, bytes, None)?);
+            let mut one = vec![vec![1, m.observation.size]];
+            if let Some(c) = &m.consensus {
+                one.push(vec![1, c.size]);
+            }
+            actors_one.push(load_plan(&file, bytes, Some(&one))?);
         }
         let spawn = |plan: &Plan| {
             plan.spawn().map_err(|e| EngineError::Onnx {
@@ -243,6 +272,8 @@ impl Engine {
         let states = States {
             consensus: consensus.as_ref().map(spawn).transpose()?,
             actors: actors.iter().map(spawn).collect::<Result<_, _>>()?,
+            consensus_one: consensus_one.as_ref().map(spawn).transpose()?,
+            actors_one: actors_one.iter().map(spawn).collect::<Result<_, _>>()?,
         };
         let engine = Self {
             manifest: m.clone(),
@@ -307,8 +338,14 @@ impl Engine {
         let obs = Tensor::from_shape(&[b, d], input.obs).map_err(fail)?;
         let mut classes = Vec::new();
         let mut actor_inputs: TVec<TValue> = tvec![obs.into()];
-        let mut states = self.states.lock().expect("not poisoned");
-        if let Some(state) = states.consensus.as_mut() {
+        let mut guard = self.states.lock().expect("not poisoned");
+        let states = &mut *guard;
+        let (consensus_state, actor_states) = if b == 1 {
+            (states.consensus_one.as_mut(), &mut states.actors_one)
+        } else {
+            (states.consensus.as_mut(), &mut states.actors)
+        };
+        if let Some(state) = consensus_state {
             let h = self.manifest.history;
             let hist = Tensor::from_shape(&[b, h, d], input.history).map_err(fail)?;
             let out = state.run(tvec![hist.into()]).map_err(fail)?;
@@ -319,8 +356,8 @@ impl Engine {
                 .collect();
             actor_inputs.push(out[0].clone());
         }
-        let n = states.actors.len();
-        let state = &mut states.actors[actor_index % n];
+        let n = actor_states.len();
+        let state = &mut actor_states[actor_index % n];
         let out = state.run(actor_inputs).map_err(fail)?;
         let action = out[0].to_plain_array_view::<f32>().map_err(fail)?;
         let actions = action.outer_iter().map(|row| [row[0], row[1]]).collect();

@@ -280,16 +280,7 @@ async fn upload(
         ));
     }
     let staged = staging.clone();
-    let recorded = state
-        .service
-        .last_observation
-        .lock()
-        .expect("not poisoned")
-        .clone();
-    let (bundle, _engine) =
-        tokio::task::spawn_blocking(move || validate_dir(&staged, recorded.as_deref()))
-            .await
-            .map_err(|e| ApiError::new(StatusCode::INTERNAL_SERVER_ERROR, e.to_string()))??;
+    let (bundle, _engine) = validate_off_executor(state, staged).await?;
     if bundle.manifest.name != id.name || bundle.manifest.version != id.version {
         return Err(ApiError::new(
             StatusCode::UNPROCESSABLE_ENTITY,
@@ -353,6 +344,22 @@ pub fn validate_dir(
     Ok((bundle, engine))
 }
 
+/// [`validate_dir`] on the blocking pool, with the latest observation for the trial.
+async fn validate_off_executor(
+    state: &AdminState,
+    dir: std::path::PathBuf,
+) -> ApiResult<(BundleFiles, Engine)> {
+    let recorded = state
+        .service
+        .last_observation
+        .lock()
+        .expect("not poisoned")
+        .clone();
+    tokio::task::spawn_blocking(move || validate_dir(&dir, recorded.as_deref()))
+        .await
+        .map_err(|e| ApiError::new(StatusCode::INTERNAL_SERVER_ERROR, e.to_string()))?
+}
+
 /// Removes a staging directory unless disarmed.
 struct StagingGuard(std::path::PathBuf);
 
@@ -374,16 +381,7 @@ pub async fn activate(state: &Arc<AdminState>, id: &BundleId) -> ApiResult<Activ
     if !state.repository.contains(id) {
         return Err(RepositoryError::NotFound(id.clone()).into());
     }
-    let recorded = state
-        .service
-        .last_observation
-        .lock()
-        .expect("not poisoned")
-        .clone();
-    let (bundle, engine) =
-        tokio::task::spawn_blocking(move || validate_dir(&dir, recorded.as_deref()))
-            .await
-            .map_err(|e| ApiError::new(StatusCode::INTERNAL_SERVER_ERROR, e.to_string()))??;
+    let (bundle, engine) = validate_off_executor(&state, dir).await?;
     let mut repo_state = state.repository.state()?;
     if repo_state.active.as_ref() != Some(id) {
         if let Some(previous) = repo_state.active.take() {
@@ -444,16 +442,7 @@ async fn repository_rollback(
     let mut repo_state = state.repository.state()?;
     let previous = repo_state.history.pop().ok_or(RepositoryError::NoHistory)?;
     let dir = state.repository.bundle_dir(&previous);
-    let recorded = state
-        .service
-        .last_observation
-        .lock()
-        .expect("not poisoned")
-        .clone();
-    let (bundle, engine) =
-        tokio::task::spawn_blocking(move || validate_dir(&dir, recorded.as_deref()))
-            .await
-            .map_err(|e| ApiError::new(StatusCode::INTERNAL_SERVER_ERROR, e.to_string()))??;
+    let (bundle, engine) = validate_off_executor(&state, dir).await?;
     repo_state.active = Some(previous);
     let info = swap_in(&state, &repo_state, bundle, engine)?;
     Ok(Json(json!({ "active": info })))

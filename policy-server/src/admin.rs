@@ -381,7 +381,7 @@ pub async fn activate(state: &Arc<AdminState>, id: &BundleId) -> ApiResult<Activ
     if !state.repository.contains(id) {
         return Err(RepositoryError::NotFound(id.clone()).into());
     }
-    let (bundle, engine) = validate_off_executor(&state, dir).await?;
+    let (bundle, engine) = validate_off_executor(state, dir).await?;
     let mut repo_state = state.repository.state()?;
     if repo_state.active.as_ref() != Some(id) {
         if let Some(previous) = repo_state.active.take() {

@@ -39,12 +39,22 @@ fn fixture(root: &Path, spec: &FixtureSpec) -> PathBuf {
 }
 
 async fn start(repository: &Path, initial: Option<PathBuf>, max_upload: usize) -> Harness {
+    start_serving(repository, initial, max_upload, None).await
+}
+
+async fn start_serving(
+    repository: &Path,
+    initial: Option<PathBuf>,
+    max_upload: usize,
+    robots: Option<Vec<String>>,
+) -> Harness {
     let port = free_loopback_port().unwrap();
     let endpoint = format!("tcp/127.0.0.1:{port}");
     let mut config = ServerConfig::new(SWARM, repository.to_owned(), TOKEN);
     config.initial_bundle = initial;
     config.admin_addr = "127.0.0.1:0".parse().unwrap();
     config.max_upload_bytes = max_upload;
+    config.robots = robots;
     config.zenoh = ZenohEndpoints {
         listen: vec![endpoint.clone()],
         connect: vec![],
@@ -718,4 +728,44 @@ fn bundles_with_one_actor_per_agent_index_use_each_actor() {
         .unwrap()
         .actions[0];
     assert_ne!(a0, a1, "different agent indices run different actors");
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn serves_only_the_listed_robots_with_their_agent_index() {
+    let dir = tempfile::tempdir().unwrap();
+    let mut spec = FixtureSpec::mappo("team", "1", Task::Rendezvous, 2);
+    spec.actors = 2;
+    let bundle_dir = fixture(dir.path(), &spec);
+    let robots = vec!["probe".to_owned(), "b".to_owned()];
+    let mut h = start_serving(
+        &dir.path().join("repo"),
+        Some(bundle_dir.clone()),
+        1 << 20,
+        Some(robots),
+    )
+    .await;
+    let a = observation("a", 0, 0, Task::Rendezvous);
+    let b = observation("b", 0, 0, Task::Rendezvous);
+    h.publish(&a).await;
+    h.publish(&b).await;
+    let answers = h.collect(1).await;
+    assert_eq!(answers[0].robot, "b", "robot a is not served");
+    tokio::time::sleep(Duration::from_millis(300)).await;
+    assert!(h.actions.try_recv().is_err(), "robot a got an answer");
+    // "b" is second in the list: agent index 1, the second actor.
+    let engine = Engine::load(&read_bundle(&bundle_dir).unwrap(), None).unwrap();
+    let want = engine
+        .infer(
+            1,
+            &BatchInput {
+                obs: &b.obs,
+                history: &b.obs,
+                batch: 1,
+            },
+        )
+        .unwrap()
+        .actions[0];
+    let got = answers[0].action;
+    assert!((got[0] - want[0]).abs() <= 1e-5 && (got[1] - want[1]).abs() <= 1e-5);
+    h.stop().await;
 }

@@ -9,6 +9,14 @@ fn hcswarm(args: &[&str]) -> std::process::Output {
         .expect("the binary runs")
 }
 
+fn assert_success(out: &std::process::Output) {
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+}
+
 #[test]
 fn every_subcommand_documents_its_defaults() {
     for sub in ["demo", "sim", "policy-server", "models"] {
@@ -45,11 +53,7 @@ fn sim_reports_figures_as_json() {
         "4",
         "--json",
     ]);
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
+    assert_success(&out);
     let report: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
     assert_eq!(report["task"], "rendezvous");
     assert_eq!(report["stats"]["episodes"], 4);
@@ -83,11 +87,7 @@ fn demo_writes_its_pictures() {
         "--picture-size",
         "64",
     ]);
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
+    assert_success(&out);
     for task in ["predator-prey", "rendezvous", "navigation"] {
         let gif = std::fs::read(dir.join(format!("{task}-3.gif"))).unwrap();
         assert_eq!(&gif[..6], b"GIF89a");
@@ -207,11 +207,7 @@ fn models_client_drives_a_real_policy_server() {
         "--token",
         "tok",
     ]);
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
+    assert_success(&out);
     let body: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
     assert_eq!(body["active"]["version"], "2");
     let out = hcswarm(&[

@@ -215,6 +215,16 @@ impl Harness {
     }
 }
 
+/// One robot's action from actor `actor` of a bundle without consensus (H = 1).
+fn single_action(engine: &Engine, actor: usize, obs: &[f32]) -> [f32; 2] {
+    let input = BatchInput {
+        obs,
+        history: obs,
+        batch: 1,
+    };
+    engine.infer(actor, &input).unwrap().actions[0]
+}
+
 /// Files of an upload: name and bytes.
 type Files = Vec<(String, Vec<u8>)>;
 
@@ -688,45 +698,15 @@ fn bundles_with_one_actor_per_agent_index_use_each_actor() {
     let obs = observation("r", 0, 0, Task::Navigation).obs;
     let (_, actors) = spec.networks();
     for (i, mlp) in actors.iter().enumerate() {
-        let got = engine
-            .infer(
-                i,
-                &BatchInput {
-                    obs: &obs,
-                    history: &obs,
-                    batch: 1,
-                },
-            )
-            .unwrap()
-            .actions[0];
+        let got = single_action(&engine, i, &obs);
         let want = mlp.forward(&obs);
         assert!(
             (got[0] - want[0]).abs() <= 1e-5 && (got[1] - want[1]).abs() <= 1e-5,
             "actor {i}"
         );
     }
-    let a0 = engine
-        .infer(
-            0,
-            &BatchInput {
-                obs: &obs,
-                history: &obs,
-                batch: 1,
-            },
-        )
-        .unwrap()
-        .actions[0];
-    let a1 = engine
-        .infer(
-            1,
-            &BatchInput {
-                obs: &obs,
-                history: &obs,
-                batch: 1,
-            },
-        )
-        .unwrap()
-        .actions[0];
+    let a0 = single_action(&engine, 0, &obs);
+    let a1 = single_action(&engine, 1, &obs);
     assert_ne!(a0, a1, "different agent indices run different actors");
 }
 
@@ -754,17 +734,7 @@ async fn serves_only_the_listed_robots_with_their_agent_index() {
     assert!(h.actions.try_recv().is_err(), "robot a got an answer");
     // "b" is second in the list: agent index 1, the second actor.
     let engine = Engine::load(&read_bundle(&bundle_dir).unwrap(), None).unwrap();
-    let want = engine
-        .infer(
-            1,
-            &BatchInput {
-                obs: &b.obs,
-                history: &b.obs,
-                batch: 1,
-            },
-        )
-        .unwrap()
-        .actions[0];
+    let want = single_action(&engine, 1, &b.obs);
     let got = answers[0].action;
     assert!((got[0] - want[0]).abs() <= 1e-5 && (got[1] - want[1]).abs() <= 1e-5);
     h.stop().await;

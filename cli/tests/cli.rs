@@ -181,32 +181,27 @@ fn models_client_drives_a_real_policy_server() {
         );
         std::thread::sleep(std::time::Duration::from_millis(200));
     }
-    let out = hcswarm(&[
-        "models",
-        "push",
-        v2.to_str().unwrap(),
-        "--activate",
-        "--server",
-        &server_url,
-        "--token",
-        "nope",
-    ]);
+    let push_v2 = |token: &str| {
+        let args = [
+            "models",
+            "push",
+            v2.to_str().unwrap(),
+            "--activate",
+            "--server",
+            &server_url,
+            "--token",
+            token,
+        ];
+        hcswarm(&args)
+    };
+    let out = push_v2("nope");
     assert!(!out.status.success());
     let err = String::from_utf8_lossy(&out.stderr);
     assert!(
         err.contains("401") && err.contains("wrong bearer token"),
         "{err}"
     );
-    let out = hcswarm(&[
-        "models",
-        "push",
-        v2.to_str().unwrap(),
-        "--activate",
-        "--server",
-        &server_url,
-        "--token",
-        "tok",
-    ]);
+    let out = push_v2("tok");
     assert_success(&out);
     let body: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
     assert_eq!(body["active"]["version"], "2");

@@ -26,6 +26,14 @@ enum Command {
     PolicyServer(command::policy_server::PolicyServerArgs),
     /// Talk to a policy server's admin API; write fixture bundles.
     Models(command::models::ModelsArgs),
+    /// Train a team policy on the simulator and export it as a bundle.
+    Train(command::train::TrainArgs),
+    /// Evaluate a bundle or checkpoint on seeded episodes.
+    Eval(command::train::EvalArgs),
+    /// Export a training checkpoint as a model bundle.
+    Export(command::train::ExportArgs),
+    /// Plot learning curves of runs (mean and spread over seeds) as SVG.
+    Plot(command::train::PlotArgs),
 }
 
 fn main() -> ExitCode {
@@ -40,6 +48,10 @@ fn main() -> ExitCode {
         Command::Sim(args) => command::sim::run(args),
         Command::PolicyServer(args) => command::policy_server::run(args),
         Command::Models(args) => command::models::run(args),
+        Command::Train(args) => command::train::run_train(args),
+        Command::Eval(args) => command::train::run_eval(args),
+        Command::Export(args) => command::train::run_export(args),
+        Command::Plot(args) => command::train::run_plot(args),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

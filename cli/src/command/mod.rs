@@ -5,3 +5,4 @@ pub mod models;
 pub mod policy_server;
 mod safe_team;
 pub mod sim;
+pub mod train;

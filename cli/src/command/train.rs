@@ -1,0 +1,409 @@
+//! `hcswarm train`, `hcswarm export`, `hcswarm eval` and `hcswarm plot`.
+
+use anyhow::{Context, Result, bail};
+use burn::tensor::Device;
+use clap::Args;
+use hcswarm_bundle::read_bundle;
+use hcswarm_core::Task;
+use hcswarm_policy_server::{BatchInput, Engine};
+use hcswarm_sim::{PolicyInput, TaskConfig, TeamPolicy};
+use hcswarm_train::checkpoint::{CHECKPOINT_FILE, Checkpoint};
+use hcswarm_train::eval::{CheckpointPolicy, EvalReport, evaluate};
+use hcswarm_train::export::{BundleId, export_bundle};
+use hcswarm_train::plot::{Curve, plot_learning_curves};
+use hcswarm_train::{Algorithm, TrainConfig, UpdateMetrics};
+use indicatif::{ProgressBar, ProgressStyle};
+use std::io::IsTerminal;
+use std::path::PathBuf;
+
+#[derive(Args, Debug)]
+pub struct TrainArgs {
+    /// TOML file of hyper-parameters (docs/training.md lists every key and its default);
+    /// the flags below override it.
+    #[arg(long)]
+    pub config: Option<PathBuf>,
+    /// Algorithm: mappo (hcmarl and happo are not in this trainer yet) [default: mappo].
+    #[arg(long)]
+    pub algo: Option<Algorithm>,
+    /// Task: predator-prey, rendezvous or navigation [default: rendezvous].
+    #[arg(long)]
+    pub task: Option<Task>,
+    /// Robots per team [default: 3].
+    #[arg(long)]
+    pub agents: Option<usize>,
+    /// Seed of networks, noise and environments [default: 1].
+    #[arg(long)]
+    pub seed: Option<u64>,
+    /// Environment steps in total [default: 2000000].
+    #[arg(long)]
+    pub steps: Option<u64>,
+    /// Environments stepped together [default: 64].
+    #[arg(long)]
+    pub envs: Option<usize>,
+    /// Run directory: config.toml, metrics.csv, checkpoint.mpk, eval.json, bundle/ and
+    /// learning_curve.svg are written there.
+    #[arg(long)]
+    pub out: PathBuf,
+    /// Continue the run saved in --out (its last checkpoint) instead of refusing to overwrite it.
+    #[arg(long)]
+    pub resume: bool,
+    /// Print the full configuration and exit without training.
+    #[arg(long)]
+    pub print_config: bool,
+}
+
+pub fn run_train(args: TrainArgs) -> Result<()> {
+    let mut config = match &args.config {
+        Some(path) => TrainConfig::from_toml_file(path)?,
+        None => TrainConfig::default(),
+    };
+    if let Some(v) = args.algo {
+        config.algo = v;
+    }
+    if let Some(v) = args.task {
+        config.task = v;
+    }
+    if let Some(v) = args.agents {
+        config.agents = v;
+    }
+    if let Some(v) = args.seed {
+        config.seed = v;
+    }
+    if let Some(v) = args.steps {
+        config.steps = v;
+    }
+    if let Some(v) = args.envs {
+        config.envs = v;
+    }
+    config.validate()?;
+    if args.print_config {
+        print!("{}", config.to_toml());
+        return Ok(());
+    }
+    let updates = config.updates() as u64;
+    let bar = if std::io::stderr().is_terminal() {
+        let bar = ProgressBar::new(updates);
+        bar.set_style(
+            ProgressStyle::with_template(
+                "{elapsed_precise} [{bar:30}] {pos}/{len} updates, eta {eta} | {msg}",
+            )
+            .expect("a valid template")
+            .progress_chars("=> "),
+        );
+        Some(bar)
+    } else {
+        None
+    };
+    let mut last_log = std::time::Instant::now();
+    let mut on_update = |m: &UpdateMetrics, _: &TrainConfig| {
+        let msg = format!(
+            "{:.0} agent-steps/s, return {:.2}, success {:.0} %, length {:.0}",
+            m.agent_steps_per_s,
+            m.episode_return,
+            m.success_rate * 100.0,
+            m.episode_steps
+        );
+        match &bar {
+            Some(bar) => {
+                bar.set_position(m.update as u64);
+                bar.set_message(msg);
+            }
+            None if last_log.elapsed().as_secs() >= 10 || m.update as u64 == updates => {
+                last_log = std::time::Instant::now();
+                tracing::info!(update = m.update, updates, env_steps = m.env_steps, "{msg}");
+            }
+            None => {}
+        }
+    };
+    let summary = hcswarm_train::run::train(
+        config,
+        &args.out,
+        args.resume,
+        train_device(),
+        &mut on_update,
+    )?;
+    if let Some(bar) = bar {
+        bar.finish();
+    }
+    let s = &summary.evaluation.stats;
+    println!(
+        "trained {} updates ({} env-steps) in {:.0} s; evaluation over {} episodes: steps {:.1} +- {:.1}, success {:.0} %, collisions {:.2}",
+        summary.updates,
+        summary.env_steps,
+        summary.wall_s,
+        s.episodes,
+        s.steps_mean,
+        s.steps_std_error,
+        s.success_rate * 100.0,
+        s.collisions_mean
+    );
+    println!("bundle: {}", summary.bundle_dir.display());
+    Ok(())
+}
+
+/// The training device: burn's CPU backend with autodiff, unless `BURN_DEVICE` picks another
+/// compiled-in backend.
+fn train_device() -> Device {
+    if std::env::var_os("BURN_DEVICE").is_some() {
+        Device::default().autodiff()
+    } else {
+        Device::flex().autodiff()
+    }
+}
+
+#[derive(Args, Debug)]
+pub struct ExportArgs {
+    /// Checkpoint file, or a run directory holding checkpoint.mpk.
+    pub checkpoint: PathBuf,
+    /// Directory to write the bundle into (manifest.json and actor.onnx).
+    #[arg(long)]
+    pub out: PathBuf,
+    /// Bundle name [default: ALGO-TASK-N].
+    #[arg(long)]
+    pub name: Option<String>,
+    /// Bundle version [default: 1].
+    #[arg(long)]
+    pub bundle_version: Option<String>,
+    /// Evaluation episodes to record in the manifest (0: none).
+    #[arg(long, default_value_t = 0)]
+    pub episodes: usize,
+}
+
+pub fn run_export(args: ExportArgs) -> Result<()> {
+    let ckpt = Checkpoint::load(&args.checkpoint)?;
+    let mut id = BundleId::default_for(&ckpt);
+    if let Some(name) = args.name {
+        id.name = name;
+    }
+    if let Some(version) = args.bundle_version {
+        id.version = version;
+    }
+    let evaluation = if args.episodes > 0 {
+        let task = hcswarm_train::mappo::task_config(&ckpt.config);
+        let mut policy = CheckpointPolicy::new(&ckpt);
+        let name = args.checkpoint.display().to_string();
+        Some(evaluate(
+            &mut policy,
+            &name,
+            task,
+            args.episodes,
+            ckpt.config.seed + 1_000_003,
+        )?)
+    } else {
+        None
+    };
+    let manifest = export_bundle(&ckpt, &args.out, &id, evaluation.as_ref())?;
+    println!(
+        "wrote bundle {}/{} ({} on {}) to {}",
+        manifest.name,
+        manifest.version,
+        manifest.algorithm,
+        manifest.task,
+        args.out.display()
+    );
+    Ok(())
+}
+
+#[derive(Args, Debug)]
+pub struct EvalArgs {
+    /// A bundle directory (manifest.json), a checkpoint file, or a run directory.
+    pub policy: PathBuf,
+    /// Task [default: the one it was trained on].
+    #[arg(long)]
+    pub task: Option<Task>,
+    /// Robots [default: as trained; 3 for a bundle that does not record it].
+    #[arg(long)]
+    pub agents: Option<usize>,
+    /// Episodes to run.
+    #[arg(long, default_value_t = 20)]
+    pub episodes: usize,
+    /// Seed of the evaluation environment.
+    #[arg(long, default_value_t = 1)]
+    pub seed: u64,
+    /// Print the report as JSON instead of a table.
+    #[arg(long)]
+    pub json: bool,
+}
+
+pub fn run_eval(args: EvalArgs) -> Result<()> {
+    if args.episodes == 0 {
+        bail!("--episodes must be at least 1");
+    }
+    let name = args.policy.display().to_string();
+    let report = if args.policy.join("manifest.json").exists() {
+        let files = read_bundle(&args.policy).with_context(|| format!("reading bundle {name}"))?;
+        let trained_agents = files
+            .manifest
+            .hyperparameters
+            .get("agents")
+            .and_then(|v| v.as_u64())
+            .map(|v| v as usize);
+        let engine =
+            Engine::load(&files, None).with_context(|| format!("loading bundle {name}"))?;
+        let task = args.task.unwrap_or(files.manifest.task);
+        if task != files.manifest.task {
+            bail!(
+                "bundle {name} was trained on {}, not {task}",
+                files.manifest.task
+            );
+        }
+        let agents = args.agents.or(trained_agents).unwrap_or(3);
+        let mut policy = BundlePolicy::new(engine);
+        evaluate(
+            &mut policy,
+            &name,
+            TaskConfig::new(task, agents),
+            args.episodes,
+            args.seed,
+        )?
+    } else {
+        let path = if args.policy.is_dir() {
+            args.policy.join(CHECKPOINT_FILE)
+        } else {
+            args.policy.clone()
+        };
+        let ckpt = Checkpoint::load(&path)?;
+        let task = args.task.unwrap_or(ckpt.config.task);
+        if task != ckpt.config.task {
+            bail!(
+                "checkpoint {name} was trained on {}, not {task}",
+                ckpt.config.task
+            );
+        }
+        let mut config = hcswarm_train::mappo::task_config(&ckpt.config);
+        config.n_agents = args.agents.unwrap_or(ckpt.config.agents);
+        let mut policy = CheckpointPolicy::new(&ckpt);
+        evaluate(&mut policy, &name, config, args.episodes, args.seed)?
+    };
+    print_report(&report, args.json);
+    Ok(())
+}
+
+fn print_report(r: &EvalReport, json: bool) {
+    if json {
+        println!(
+            "{}",
+            serde_json::to_string_pretty(r).expect("a report serialises")
+        );
+        return;
+    }
+    let s = &r.stats;
+    println!("| policy | task | N | episodes | steps to complete | success | collisions |");
+    println!("|---|---|---|---|---|---|---|");
+    println!(
+        "| {} | {} | {} | {} | {:.1} +- {:.1} | {:.0} % | {:.2} |",
+        r.policy,
+        r.task,
+        r.agents,
+        s.episodes,
+        s.steps_mean,
+        s.steps_std_error,
+        s.success_rate * 100.0,
+        s.collisions_mean
+    );
+}
+
+/// A bundle run by the policy server's engine (tract), with the server's history rule: the
+/// last H observations per robot, padded with the episode's first.
+struct BundlePolicy {
+    engine: Engine,
+    history: Vec<Vec<f32>>,
+}
+
+impl BundlePolicy {
+    fn new(engine: Engine) -> Self {
+        Self {
+            engine,
+            history: Vec::new(),
+        }
+    }
+}
+
+impl TeamPolicy for BundlePolicy {
+    fn reset(&mut self, _n_agents: usize) {
+        self.history.clear();
+    }
+
+    fn act(&mut self, input: &PolicyInput<'_>, actions: &mut [[f32; 2]]) {
+        let d = self.engine.manifest().observation.size;
+        let h = self.engine.manifest().history;
+        let n = actions.len();
+        if self.history.is_empty() {
+            // Start of an episode: every row is the first observation.
+            self.history = (0..n)
+                .map(|i| input.observations[i * d..(i + 1) * d].repeat(h))
+                .collect();
+        } else {
+            for (i, rows) in self.history.iter_mut().enumerate() {
+                rows.copy_within(0..(h - 1) * d, d);
+                rows[..d].copy_from_slice(&input.observations[i * d..(i + 1) * d]);
+            }
+        }
+        let per_index = self.engine.actor_count() > 1;
+        let groups: Vec<Vec<usize>> = if per_index {
+            (0..n).map(|i| vec![i]).collect()
+        } else {
+            vec![(0..n).collect()]
+        };
+        for robots in groups {
+            let obs: Vec<f32> = robots
+                .iter()
+                .flat_map(|&i| input.observations[i * d..(i + 1) * d].iter().copied())
+                .collect();
+            let history: Vec<f32> = robots
+                .iter()
+                .flat_map(|&i| self.history[i].iter().copied())
+                .collect();
+            let batch = BatchInput {
+                obs: &obs,
+                history: &history,
+                batch: robots.len(),
+            };
+            match self
+                .engine
+                .infer(if per_index { robots[0] } else { 0 }, &batch)
+            {
+                Ok(out) => {
+                    for (&i, a) in robots.iter().zip(out.actions) {
+                        actions[i] = a;
+                    }
+                }
+                Err(e) => {
+                    // Stop, as the runtime does when no valid action comes.
+                    tracing::error!("inference failed: {e}");
+                    robots.iter().for_each(|&i| actions[i] = [0.0, 0.0]);
+                }
+            }
+        }
+    }
+}
+
+#[derive(Args, Debug)]
+pub struct PlotArgs {
+    /// Run directories; runs with the same algorithm, task and team size are one group
+    /// (their seeds give the spread).
+    #[arg(required = true)]
+    pub runs: Vec<PathBuf>,
+    /// Column of metrics.csv to plot against environment steps.
+    #[arg(long, default_value = "episode_return")]
+    pub metric: String,
+    /// SVG file to write.
+    #[arg(long, default_value = "learning_curves.svg")]
+    pub out: PathBuf,
+}
+
+pub fn run_plot(args: PlotArgs) -> Result<()> {
+    let mut groups: Vec<(String, Vec<Curve>)> = Vec::new();
+    for dir in &args.runs {
+        let config = TrainConfig::from_toml_file(&dir.join("config.toml"))?;
+        let label = format!("{} {} N={}", config.algo.name(), config.task, config.agents);
+        let curve = Curve::from_metrics_csv(&dir.join("metrics.csv"), &args.metric)?;
+        match groups.iter_mut().find(|(l, _)| *l == label) {
+            Some((_, curves)) => curves.push(curve),
+            None => groups.push((label, vec![curve])),
+        }
+    }
+    plot_learning_curves(&groups, &args.metric, &args.out)?;
+    println!("wrote {} ({} groups)", args.out.display(), groups.len());
+    Ok(())
+}

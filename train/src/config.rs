@@ -1,0 +1,334 @@
+//! The training configuration: a TOML file with documented defaults, recorded in every run.
+
+use hcswarm_bundle::onnx::Activation;
+use hcswarm_core::Task;
+use serde::{Deserialize, Serialize};
+use std::path::Path;
+
+/// Learning algorithms `hcswarm train --algo` accepts.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum Algorithm {
+    /// Multi-agent PPO: shared actor, centralised critic.
+    Mappo,
+    /// Hierarchical consensus MARL (not in this trainer yet).
+    Hcmarl,
+    /// Heterogeneous-agent PPO (not in this trainer yet).
+    Happo,
+}
+
+impl std::str::FromStr for Algorithm {
+    type Err = String;
+
+    fn from_str(s: &str) -> Result<Self, String> {
+        match s {
+            "mappo" => Ok(Algorithm::Mappo),
+            "hcmarl" => Ok(Algorithm::Hcmarl),
+            "happo" => Ok(Algorithm::Happo),
+            other => Err(format!(
+                "unknown algorithm {other:?} (expected mappo, hcmarl or happo)"
+            )),
+        }
+    }
+}
+
+impl Algorithm {
+    pub fn name(self) -> &'static str {
+        match self {
+            Algorithm::Mappo => "mappo",
+            Algorithm::Hcmarl => "hcmarl",
+            Algorithm::Happo => "happo",
+        }
+    }
+}
+
+/// Hidden activation of actor and critic.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum HiddenActivation {
+    Relu,
+    Tanh,
+}
+
+impl From<HiddenActivation> for Activation {
+    fn from(a: HiddenActivation) -> Self {
+        match a {
+            HiddenActivation::Relu => Activation::Relu,
+            HiddenActivation::Tanh => Activation::Tanh,
+        }
+    }
+}
+
+/// Everything a training run depends on. Defaults follow the MAPPO paper's continuous
+/// multi-particle settings, scaled to this simulator (see docs/training.md).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct TrainConfig {
+    /// Learning algorithm.
+    pub algo: Algorithm,
+    /// Task to train on.
+    pub task: Task,
+    /// Robots per team.
+    pub agents: usize,
+    /// Seed of the networks, the exploration noise and the environments.
+    pub seed: u64,
+    /// Environment steps in total (one step of one environment moves all its robots).
+    pub steps: u64,
+    /// Environments stepped together.
+    pub envs: usize,
+    /// Steps per environment between two updates (the rollout length).
+    pub rollout: usize,
+    /// Episode limit in control steps (0: the task's default, 500).
+    pub episode_limit: u32,
+    /// PPO epochs over each rollout.
+    pub epochs: usize,
+    /// Minibatches per epoch.
+    pub minibatches: usize,
+    /// Discount.
+    pub gamma: f32,
+    /// GAE lambda.
+    pub gae_lambda: f32,
+    /// PPO ratio clip.
+    pub clip: f32,
+    /// Value clip around the rollout's prediction (normalised units); 0 turns it off.
+    pub value_clip: f32,
+    /// Huber loss threshold of the value loss (normalised units).
+    pub huber_delta: f32,
+    /// Weight of the value loss.
+    pub value_coef: f32,
+    /// Weight of the entropy bonus.
+    pub entropy_coef: f32,
+    /// Global gradient-norm clip of each network.
+    pub max_grad_norm: f32,
+    /// Adam learning rate of the actor.
+    pub actor_lr: f64,
+    /// Adam learning rate of the critic.
+    pub critic_lr: f64,
+    /// Adam epsilon.
+    pub adam_eps: f32,
+    /// Anneal both learning rates linearly to zero over the run.
+    pub lr_anneal: bool,
+    /// Normalise value targets with running statistics.
+    pub value_norm: bool,
+    /// Normalise advantages over each rollout.
+    pub advantage_norm: bool,
+    /// Hidden layer widths of actor and critic.
+    pub hidden: Vec<usize>,
+    /// Hidden activation of actor and critic.
+    pub activation: HiddenActivation,
+    /// Initial log standard deviation of the action noise.
+    pub log_std_init: f32,
+    /// Updates between two checkpoints (the last update always writes one).
+    pub checkpoint_every: usize,
+    /// Deterministic evaluation episodes run after training and recorded in the bundle.
+    pub eval_episodes: usize,
+}
+
+impl Default for TrainConfig {
+    fn default() -> Self {
+        Self {
+            algo: Algorithm::Mappo,
+            task: Task::Rendezvous,
+            agents: 3,
+            seed: 1,
+            steps: 2_000_000,
+            envs: 64,
+            rollout: 64,
+            episode_limit: 0,
+            epochs: 5,
+            minibatches: 2,
+            gamma: 0.99,
+            gae_lambda: 0.95,
+            clip: 0.2,
+            value_clip: 0.2,
+            huber_delta: 10.0,
+            value_coef: 1.0,
+            entropy_coef: 0.005,
+            max_grad_norm: 10.0,
+            actor_lr: 7e-4,
+            critic_lr: 7e-4,
+            adam_eps: 1e-5,
+            lr_anneal: true,
+            value_norm: true,
+            advantage_norm: true,
+            hidden: vec![64, 64],
+            activation: HiddenActivation::Relu,
+            log_std_init: -0.5,
+            checkpoint_every: 50,
+            eval_episodes: 20,
+        }
+    }
+}
+
+/// A configuration that cannot be trained with, and why.
+#[derive(Debug, thiserror::Error)]
+pub enum ConfigError {
+    #[error("cannot read config {path}: {source}")]
+    Read {
+        path: String,
+        source: std::io::Error,
+    },
+    #[error("config {path}: {message}")]
+    Parse { path: String, message: String },
+    #[error("invalid config: {0}")]
+    Invalid(String),
+    #[error("--algo {0} is not implemented yet; this trainer runs mappo")]
+    Unsupported(&'static str),
+}
+
+impl TrainConfig {
+    /// Reads a TOML file; keys it does not set keep their defaults, unknown keys are errors.
+    pub fn from_toml_file(path: &Path) -> Result<Self, ConfigError> {
+        let text = std::fs::read_to_string(path).map_err(|source| ConfigError::Read {
+            path: path.display().to_string(),
+            source,
+        })?;
+        Self::from_toml_str(&text).map_err(|e| match e {
+            ConfigError::Parse { message, .. } => ConfigError::Parse {
+                path: path.display().to_string(),
+                message,
+            },
+            other => other,
+        })
+    }
+
+    /// Parses TOML text and validates it.
+    pub fn from_toml_str(text: &str) -> Result<Self, ConfigError> {
+        let config: Self = toml::from_str(text).map_err(|e| ConfigError::Parse {
+            path: "<text>".into(),
+            message: e.to_string().trim_end().to_owned(),
+        })?;
+        config.validate()?;
+        Ok(config)
+    }
+
+    /// The configuration as TOML, as every run records it.
+    pub fn to_toml(&self) -> String {
+        toml::to_string(self).expect("a config always serialises")
+    }
+
+    /// Checks every value; the message names the key and the accepted range.
+    pub fn validate(&self) -> Result<(), ConfigError> {
+        let bad = |msg: String| Err(ConfigError::Invalid(msg));
+        if self.algo != Algorithm::Mappo {
+            return Err(ConfigError::Unsupported(self.algo.name()));
+        }
+        if !(1..=32).contains(&self.agents) {
+            return bad(format!("agents must be 1 to 32, got {}", self.agents));
+        }
+        if self.envs == 0 || self.rollout == 0 || self.epochs == 0 || self.minibatches == 0 {
+            return bad("envs, rollout, epochs and minibatches must be at least 1".into());
+        }
+        if self.minibatches > self.envs * self.rollout {
+            return bad(format!(
+                "minibatches ({}) exceeds the env-steps of one rollout ({} envs x {} steps)",
+                self.minibatches, self.envs, self.rollout
+            ));
+        }
+        if self.steps < (self.envs * self.rollout) as u64 {
+            return bad(format!(
+                "steps ({}) must cover at least one rollout ({} envs x {} steps)",
+                self.steps, self.envs, self.rollout
+            ));
+        }
+        for (name, v) in [("gamma", self.gamma), ("gae_lambda", self.gae_lambda)] {
+            if !(0.0..=1.0).contains(&v) {
+                return bad(format!("{name} must be in [0, 1], got {v}"));
+            }
+        }
+        for (name, v) in [
+            ("clip", self.clip),
+            ("huber_delta", self.huber_delta),
+            ("max_grad_norm", self.max_grad_norm),
+            ("adam_eps", self.adam_eps),
+        ] {
+            if !(v.is_finite() && v > 0.0) {
+                return bad(format!("{name} must be a positive number, got {v}"));
+            }
+        }
+        for (name, v) in [
+            ("value_clip", self.value_clip),
+            ("value_coef", self.value_coef),
+            ("entropy_coef", self.entropy_coef),
+        ] {
+            if !(v.is_finite() && v >= 0.0) {
+                return bad(format!("{name} must be zero or positive, got {v}"));
+            }
+        }
+        for (name, v) in [("actor_lr", self.actor_lr), ("critic_lr", self.critic_lr)] {
+            if !(v.is_finite() && v > 0.0 && v < 1.0) {
+                return bad(format!("{name} must be in (0, 1), got {v}"));
+            }
+        }
+        if !self.log_std_init.is_finite() || self.log_std_init.abs() > 5.0 {
+            return bad(format!(
+                "log_std_init must be in [-5, 5], got {}",
+                self.log_std_init
+            ));
+        }
+        if self.hidden.is_empty() || self.hidden.iter().any(|&h| h == 0 || h > 4096) {
+            return bad(format!(
+                "hidden must list 1 to 4096 units per layer, got {:?}",
+                self.hidden
+            ));
+        }
+        if self.checkpoint_every == 0 {
+            return bad("checkpoint_every must be at least 1".into());
+        }
+        Ok(())
+    }
+
+    /// Env-steps collected per update.
+    pub fn batch_env_steps(&self) -> usize {
+        self.envs * self.rollout
+    }
+
+    /// Updates the run makes.
+    pub fn updates(&self) -> usize {
+        (self.steps / self.batch_env_steps() as u64) as usize
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn defaults_round_trip_through_toml() {
+        let c = TrainConfig::default();
+        assert_eq!(TrainConfig::from_toml_str(&c.to_toml()).unwrap(), c);
+    }
+
+    #[test]
+    fn keys_not_set_keep_their_defaults() {
+        let c = TrainConfig::from_toml_str("task = \"navigation\"\nagents = 5\n").unwrap();
+        assert_eq!((c.task, c.agents), (Task::Navigation, 5));
+        assert_eq!(c.gamma, TrainConfig::default().gamma);
+    }
+
+    fn error(text: &str) -> String {
+        TrainConfig::from_toml_str(text).unwrap_err().to_string()
+    }
+
+    #[test]
+    fn errors_name_the_problem() {
+        assert!(
+            error("task = \"soccer\"").contains("soccer"),
+            "{}",
+            error("task = \"soccer\"")
+        );
+        assert!(
+            error("gama = 0.9").contains("gama"),
+            "{}",
+            error("gama = 0.9")
+        );
+        assert!(error("agents = 0").contains("agents must be 1 to 32"));
+        assert!(error("gamma = 1.5").contains("gamma must be in [0, 1]"));
+        assert!(error("actor_lr = -1.0").contains("actor_lr"));
+        assert!(error("clip = nan").contains("clip must be a positive number"));
+        assert!(error("hidden = []").contains("hidden"));
+        assert!(error("steps = 10").contains("at least one rollout"));
+        assert!(error("algo = \"hcmarl\"").contains("not implemented yet"));
+        assert!(error("agents = \"three\"").contains("agents"));
+    }
+}

@@ -1,0 +1,210 @@
+//! A training run on disk: `DIR/config.toml`, `DIR/metrics.csv` (one row per update),
+//! `DIR/checkpoint.mpk`, and after the last update `DIR/eval.json`, `DIR/bundle/` and
+//! `DIR/learning_curve.svg`.
+
+use crate::TrainError;
+use crate::checkpoint::{CHECKPOINT_FILE, Checkpoint, io_error};
+use crate::config::TrainConfig;
+use crate::eval::{CheckpointPolicy, EvalReport, evaluate};
+use crate::export::{BundleId, export_bundle};
+use crate::mappo::{Trainer, UpdateMetrics, task_config};
+use crate::plot::{Curve, plot_learning_curves};
+use burn::tensor::Device;
+use std::io::Write;
+use std::path::{Path, PathBuf};
+
+/// Columns of `metrics.csv`, in order.
+pub const METRICS_COLUMNS: &[&str] = &[
+    "update",
+    "env_steps",
+    "agent_steps",
+    "wall_s",
+    "agent_steps_per_s",
+    "rollout_s",
+    "update_s",
+    "episodes",
+    "episode_return",
+    "success_rate",
+    "episode_steps",
+    "collisions",
+    "step_reward",
+    "policy_loss",
+    "value_loss",
+    "entropy",
+    "approx_kl",
+    "clip_fraction",
+    "actor_grad_norm",
+    "critic_grad_norm",
+    "actor_lr",
+    "action_std",
+];
+
+fn metrics_row(m: &UpdateMetrics) -> String {
+    let v = [
+        m.update as f64,
+        m.env_steps as f64,
+        m.agent_steps as f64,
+        m.wall_s,
+        m.agent_steps_per_s,
+        m.rollout_s,
+        m.update_s,
+        m.episodes as f64,
+        m.episode_return,
+        m.success_rate,
+        m.episode_steps,
+        m.collisions,
+        m.step_reward,
+        m.policy_loss,
+        m.value_loss,
+        m.entropy,
+        m.approx_kl,
+        m.clip_fraction,
+        m.actor_grad_norm,
+        m.critic_grad_norm,
+        m.actor_lr,
+        m.action_std,
+    ];
+    v.iter()
+        .map(|x| format!("{x}"))
+        .collect::<Vec<_>>()
+        .join(",")
+}
+
+/// What a finished run produced.
+#[derive(Clone, Debug)]
+pub struct RunSummary {
+    pub dir: PathBuf,
+    pub bundle_dir: PathBuf,
+    pub evaluation: EvalReport,
+    pub updates: usize,
+    pub env_steps: u64,
+    pub wall_s: f64,
+}
+
+/// Trains `config` into `dir`. With `resume`, continues the run saved there (its config must
+/// describe the same networks and task; `steps` may grow). `on_update` sees every update's
+/// figures (the CLI draws its progress bar from them).
+pub fn train(
+    config: TrainConfig,
+    dir: &Path,
+    resume: bool,
+    device: Device,
+    on_update: &mut dyn FnMut(&UpdateMetrics, &TrainConfig),
+) -> Result<RunSummary, TrainError> {
+    config.validate()?;
+    let ckpt_path = dir.join(CHECKPOINT_FILE);
+    let mut trainer = if ckpt_path.exists() {
+        if !resume {
+            return Err(TrainError::Checkpoint {
+                path: dir.display().to_string(),
+                message: "already holds a run; pass --resume to continue it or pick another --out"
+                    .into(),
+            });
+        }
+        let ckpt = Checkpoint::load(&ckpt_path)?;
+        check_resumable(&ckpt.config, &config).map_err(|message| TrainError::Checkpoint {
+            path: ckpt_path.display().to_string(),
+            message,
+        })?;
+        let state = ckpt.into_state(&device)?;
+        Trainer::from_parts(config.clone(), device, state)?
+    } else {
+        std::fs::create_dir_all(dir).map_err(|e| io_error(dir, e))?;
+        Trainer::new(config.clone(), device)?
+    };
+    let config_path = dir.join("config.toml");
+    std::fs::write(&config_path, config.to_toml()).map_err(|e| io_error(&config_path, e))?;
+
+    let csv_path = dir.join("metrics.csv");
+    let fresh_csv = !csv_path.exists() || trainer.updates_done() == 0;
+    let mut csv = std::fs::OpenOptions::new()
+        .create(true)
+        .write(true)
+        .append(!fresh_csv)
+        .truncate(fresh_csv)
+        .open(&csv_path)
+        .map_err(|e| io_error(&csv_path, e))?;
+    if fresh_csv {
+        writeln!(csv, "{}", METRICS_COLUMNS.join(",")).map_err(|e| io_error(&csv_path, e))?;
+    }
+    while !trainer.finished() {
+        let metrics = trainer.step()?;
+        writeln!(csv, "{}", metrics_row(&metrics)).map_err(|e| io_error(&csv_path, e))?;
+        on_update(&metrics, &config);
+        if trainer.finished() || trainer.updates_done() % config.checkpoint_every == 0 {
+            csv.flush().map_err(|e| io_error(&csv_path, e))?;
+            Checkpoint::of(&trainer)
+                .map_err(|message| TrainError::Checkpoint {
+                    path: ckpt_path.display().to_string(),
+                    message,
+                })?
+                .save(&ckpt_path)?;
+        }
+    }
+    drop(csv);
+    let ckpt = Checkpoint::load(&ckpt_path)?;
+    finish(&ckpt, dir)
+}
+
+/// Evaluates the checkpoint, exports its bundle and plots its curve.
+fn finish(ckpt: &Checkpoint, dir: &Path) -> Result<RunSummary, TrainError> {
+    let c = &ckpt.config;
+    let mut policy = CheckpointPolicy::new(ckpt);
+    let evaluation = evaluate(
+        &mut policy,
+        &dir.display().to_string(),
+        task_config(c),
+        c.eval_episodes,
+        c.seed.wrapping_add(1_000_003),
+    )?;
+    let eval_path = dir.join("eval.json");
+    let json = serde_json::to_string_pretty(&evaluation).expect("a report serialises");
+    std::fs::write(&eval_path, json).map_err(|e| io_error(&eval_path, e))?;
+    let bundle_dir = dir.join("bundle");
+    if bundle_dir.exists() {
+        std::fs::remove_dir_all(&bundle_dir).map_err(|e| io_error(&bundle_dir, e))?;
+    }
+    export_bundle(
+        ckpt,
+        &bundle_dir,
+        &BundleId::default_for(ckpt),
+        Some(&evaluation),
+    )?;
+    let curve = Curve::from_metrics_csv(&dir.join("metrics.csv"), "episode_return")?;
+    plot_learning_curves(
+        &[(
+            format!("{} {} N={}", c.algo.name(), c.task, c.agents),
+            vec![curve],
+        )],
+        "episode_return",
+        &dir.join("learning_curve.svg"),
+    )?;
+    Ok(RunSummary {
+        dir: dir.to_owned(),
+        bundle_dir,
+        evaluation,
+        updates: ckpt.update,
+        env_steps: ckpt.env_steps,
+        wall_s: ckpt.wall_s,
+    })
+}
+
+/// Whether a run saved with `saved` can continue under `new`.
+fn check_resumable(saved: &TrainConfig, new: &TrainConfig) -> Result<(), String> {
+    let same = saved.algo == new.algo
+        && saved.task == new.task
+        && saved.agents == new.agents
+        && saved.hidden == new.hidden
+        && saved.activation == new.activation;
+    if !same {
+        return Err(format!(
+            "was trained as {} on {} with {} agents, hidden {:?} ({:?}); the new config differs",
+            saved.algo.name(),
+            saved.task,
+            saved.agents,
+            saved.hidden,
+            saved.activation
+        ));
+    }
+    Ok(())
+}

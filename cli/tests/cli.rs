@@ -19,7 +19,16 @@ fn assert_success(out: &std::process::Output) {
 
 #[test]
 fn every_subcommand_documents_its_defaults() {
-    for sub in ["demo", "sim", "policy-server", "models"] {
+    for sub in [
+        "demo",
+        "sim",
+        "policy-server",
+        "models",
+        "train",
+        "eval",
+        "export",
+        "plot",
+    ] {
         // Every nested subcommand must build (clap checks argument names when it does).
         if sub == "models" {
             for nested in ["list", "push", "activate", "rollback", "delete", "fixture"] {
@@ -228,4 +237,169 @@ fn models_client_drives_a_real_policy_server() {
     let err = String::from_utf8_lossy(&out.stderr);
     assert!(err.contains("is active"), "{err}");
     std::fs::remove_dir_all(dir).ok();
+}
+
+fn stderr(out: &std::process::Output) -> String {
+    String::from_utf8_lossy(&out.stderr).into_owned()
+}
+
+#[test]
+fn train_refuses_bad_configs_with_the_reason() {
+    let dir = tempfile::tempdir().unwrap();
+    let out_dir = dir.path().join("run");
+    let out = out_dir.to_str().unwrap();
+    let bad_task = hcswarm(&["train", "--task", "soccer", "--out", out]);
+    assert!(!bad_task.status.success());
+    assert!(
+        stderr(&bad_task).contains("soccer"),
+        "{}",
+        stderr(&bad_task)
+    );
+
+    let hcmarl = hcswarm(&["train", "--algo", "hcmarl", "--out", out]);
+    assert!(!hcmarl.status.success());
+    assert!(
+        stderr(&hcmarl).contains("not implemented yet"),
+        "{}",
+        stderr(&hcmarl)
+    );
+
+    let config = dir.path().join("bad.toml");
+    std::fs::write(&config, "gamma = 1.5\n").unwrap();
+    let bad_value = hcswarm(&["train", "--config", config.to_str().unwrap(), "--out", out]);
+    assert!(!bad_value.status.success());
+    assert!(
+        stderr(&bad_value).contains("gamma must be in [0, 1]"),
+        "{}",
+        stderr(&bad_value)
+    );
+
+    std::fs::write(&config, "learning_rate = 0.1\n").unwrap();
+    let unknown = hcswarm(&["train", "--config", config.to_str().unwrap(), "--out", out]);
+    assert!(!unknown.status.success());
+    assert!(
+        stderr(&unknown).contains("learning_rate"),
+        "{}",
+        stderr(&unknown)
+    );
+    assert!(!out_dir.exists(), "nothing written for a refused run");
+}
+
+#[test]
+fn train_export_eval_and_plot_as_a_user_runs_them() {
+    let dir = tempfile::tempdir().unwrap();
+    let config = dir.path().join("small.toml");
+    std::fs::write(
+        &config,
+        "envs = 8\nrollout = 16\nepochs = 1\neval_episodes = 2\n",
+    )
+    .unwrap();
+    let run = dir.path().join("run");
+    let run_s = run.to_str().unwrap();
+    let printed = hcswarm(&[
+        "train",
+        "--config",
+        config.to_str().unwrap(),
+        "--print-config",
+    ]);
+    assert_success(&printed);
+    assert!(String::from_utf8_lossy(&printed.stdout).contains("rollout = 16"));
+
+    let train = hcswarm(&[
+        "train",
+        "--config",
+        config.to_str().unwrap(),
+        "--task",
+        "navigation",
+        "--steps",
+        "256",
+        "--seed",
+        "4",
+        "--out",
+        run_s,
+    ]);
+    assert_success(&train);
+    for file in [
+        "config.toml",
+        "metrics.csv",
+        "checkpoint.mpk",
+        "eval.json",
+        "learning_curve.svg",
+    ] {
+        assert!(run.join(file).exists(), "{file} missing");
+    }
+    let recorded = std::fs::read_to_string(run.join("config.toml")).unwrap();
+    assert!(
+        recorded.contains("task = \"navigation\"") && recorded.contains("seed = 4"),
+        "{recorded}"
+    );
+
+    // The exported bundle, run by the policy server's engine, and the checkpoint, run by burn,
+    // act the same: same episodes, same figures.
+    let eval_json = |path: &str| {
+        let out = hcswarm(&["eval", path, "--episodes", "2", "--agents", "3", "--json"]);
+        assert_success(&out);
+        let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+        (
+            v["steps_mean"].as_f64().unwrap(),
+            v["collisions_mean"].as_f64().unwrap(),
+            v["task"].clone(),
+        )
+    };
+    let bundle = run.join("bundle");
+    let (bundle_steps, bundle_collisions, task) = eval_json(bundle.to_str().unwrap());
+    let (ckpt_steps, ckpt_collisions, _) = eval_json(run_s);
+    assert_eq!(task, "navigation");
+    assert_eq!(
+        (bundle_steps, bundle_collisions),
+        (ckpt_steps, ckpt_collisions)
+    );
+
+    let exported = dir.path().join("nav/9");
+    let export = hcswarm(&[
+        "export",
+        run_s,
+        "--out",
+        exported.to_str().unwrap(),
+        "--name",
+        "nav",
+        "--bundle-version",
+        "9",
+    ]);
+    assert_success(&export);
+    let manifest: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(exported.join("manifest.json")).unwrap()).unwrap();
+    assert_eq!(
+        (manifest["name"].as_str(), manifest["version"].as_str()),
+        (Some("nav"), Some("9"))
+    );
+
+    let svg = dir.path().join("curves.svg");
+    let plot = hcswarm(&[
+        "plot",
+        run_s,
+        run_s,
+        "--metric",
+        "step_reward",
+        "--out",
+        svg.to_str().unwrap(),
+    ]);
+    assert_success(&plot);
+    assert!(
+        std::fs::read_to_string(&svg)
+            .unwrap()
+            .contains("mappo navigation N=3 (2 seeds)")
+    );
+
+    let again = hcswarm(&[
+        "train",
+        "--config",
+        config.to_str().unwrap(),
+        "--steps",
+        "256",
+        "--out",
+        run_s,
+    ]);
+    assert!(!again.status.success());
+    assert!(stderr(&again).contains("--resume"), "{}", stderr(&again));
 }

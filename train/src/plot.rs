@@ -194,6 +194,16 @@ pub fn plot_learning_curves(
     );
     for (i, (label, s)) in series.iter().enumerate() {
         let colour = COLOURS[i % COLOURS.len()];
+        let n = groups[i].1.len();
+        let _ = writeln!(
+            svg,
+            r#"<text x="{}" y="{}" fill="{colour}">{} ({n} seed{}{})</text>"#,
+            left + 10.0,
+            top + 14.0 + 16.0 * i as f64,
+            escape(label),
+            if n == 1 { "" } else { "s" },
+            if s.is_empty() { ", no data" } else { "" }
+        );
         if s.is_empty() {
             continue;
         }
@@ -215,15 +225,6 @@ pub fn plot_learning_curves(
         let _ = writeln!(
             svg,
             r#"<polyline points="{line}" fill="none" stroke="{colour}" stroke-width="2"/>"#
-        );
-        let n = groups[i].1.len();
-        let _ = writeln!(
-            svg,
-            r#"<text x="{}" y="{}" fill="{colour}">{} ({n} seed{})</text>"#,
-            left + 10.0,
-            top + 14.0 + 16.0 * i as f64,
-            escape(label),
-            if n == 1 { "" } else { "s" }
         );
     }
     svg.push_str("</svg>\n");

@@ -42,8 +42,8 @@ pub struct TrainArgs {
     pub envs: Option<usize>,
     /// Run directory: config.toml, metrics.csv, checkpoint.mpk, eval.json, bundle/ and
     /// learning_curve.svg are written there.
-    #[arg(long)]
-    pub out: PathBuf,
+    #[arg(long, required_unless_present = "print_config")]
+    pub out: Option<PathBuf>,
     /// Continue the run saved in --out (its last checkpoint) instead of refusing to overwrite it.
     #[arg(long)]
     pub resume: bool,
@@ -115,13 +115,9 @@ pub fn run_train(args: TrainArgs) -> Result<()> {
             None => {}
         }
     };
-    let summary = hcswarm_train::run::train(
-        config,
-        &args.out,
-        args.resume,
-        train_device(),
-        &mut on_update,
-    )?;
+    let out = args.out.context("--out is required")?;
+    let summary =
+        hcswarm_train::run::train(config, &out, args.resume, train_device(), &mut on_update)?;
     if let Some(bar) = bar {
         bar.finish();
     }

@@ -403,3 +403,29 @@ fn train_export_eval_and_plot_as_a_user_runs_them() {
     assert!(!again.status.success());
     assert!(stderr(&again).contains("--resume"), "{}", stderr(&again));
 }
+
+#[test]
+fn bundled_models_load_and_solve_their_task() {
+    let models = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../models");
+    let mut checked = 0;
+    for entry in std::fs::read_dir(&models).unwrap() {
+        let dir = entry.unwrap().path();
+        if !dir.is_dir() {
+            continue;
+        }
+        let version = dir.join("1");
+        let out = hcswarm(&[
+            "eval",
+            version.to_str().unwrap(),
+            "--episodes",
+            "5",
+            "--json",
+        ]);
+        assert_success(&out);
+        let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+        let success = v["success_rate"].as_f64().unwrap();
+        assert!(success >= 0.8, "{}: success {success}", dir.display());
+        checked += 1;
+    }
+    assert!(checked >= 2, "the trained bundles are in models/");
+}

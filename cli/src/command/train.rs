@@ -123,7 +123,7 @@ pub fn run_train(args: TrainArgs) -> Result<()> {
     }
     let s = &summary.evaluation.stats;
     println!(
-        "trained {} updates ({} env-steps) in {:.0} s; evaluation over {} episodes: steps {:.1} +- {:.1}, success {:.0} %, collisions {:.2}",
+        "trained {} updates ({} env-steps) in {:.0} s; evaluation over {} episodes: steps {:.1} ± {:.1}, success {:.0} %, collisions {:.2}",
         summary.updates,
         summary.env_steps,
         summary.wall_s,
@@ -283,19 +283,11 @@ fn print_report(r: &EvalReport, json: bool) {
         );
         return;
     }
-    let s = &r.stats;
-    println!("| policy | task | N | episodes | steps to complete | success | collisions |");
+    println!("| task | N | policy | episodes | steps to complete | success | collisions/episode |");
     println!("|---|---|---|---|---|---|---|");
     println!(
-        "| {} | {} | {} | {} | {:.1} +- {:.1} | {:.0} % | {:.2} |",
-        r.policy,
-        r.task,
-        r.agents,
-        s.episodes,
-        s.steps_mean,
-        s.steps_std_error,
-        s.success_rate * 100.0,
-        s.collisions_mean
+        "{}",
+        super::sim::table_row(r.task, r.agents, &r.policy, &r.stats)
     );
 }
 

@@ -402,6 +402,15 @@ fn train_export_eval_and_plot_as_a_user_runs_them() {
     ]);
     assert!(!again.status.success());
     assert!(stderr(&again).contains("--resume"), "{}", stderr(&again));
+    // --resume without --config goes on from the run's own config (navigation, 8 envs).
+    let resumed = hcswarm(&["train", "--steps", "512", "--resume", "--out", run_s]);
+    assert_success(&resumed);
+    let csv = std::fs::read_to_string(run.join("metrics.csv")).unwrap();
+    assert_eq!(
+        csv.lines().count(),
+        1 + 4,
+        "two more updates of 8 x 16 env-steps"
+    );
 }
 
 #[test]

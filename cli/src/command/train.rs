@@ -44,7 +44,8 @@ pub struct TrainArgs {
     /// learning_curve.svg are written there.
     #[arg(long, required_unless_present = "print_config")]
     pub out: Option<PathBuf>,
-    /// Continue the run saved in --out (its last checkpoint) instead of refusing to overwrite it.
+    /// Continue the run saved in --out (its last checkpoint) instead of refusing to overwrite it;
+    /// without --config, the run's recorded config.toml is the base the flags override.
     #[arg(long)]
     pub resume: bool,
     /// Print the full configuration and exit without training.
@@ -53,8 +54,14 @@ pub struct TrainArgs {
 }
 
 pub fn run_train(args: TrainArgs) -> Result<()> {
-    let mut config = match &args.config {
-        Some(path) => TrainConfig::from_toml_file(path)?,
+    // Resuming without --config starts from the run's own recorded config.
+    let recorded = args
+        .out
+        .as_ref()
+        .map(|dir| dir.join("config.toml"))
+        .filter(|path| args.resume && path.exists());
+    let mut config = match args.config.clone().or(recorded) {
+        Some(path) => TrainConfig::from_toml_file(&path)?,
         None => TrainConfig::default(),
     };
     if let Some(v) = args.algo {

@@ -9,12 +9,14 @@
 
 pub mod admin;
 mod engine;
+mod history;
 mod metrics;
 mod repository;
 mod service;
 pub mod transport;
 
 pub use engine::{BatchInput, BatchOutput, Engine, EngineError};
+pub use history::ObservationHistory;
 pub use metrics::{DropReason, Metrics};
 pub use repository::{BundleId, IndexEntry, Repository, RepositoryError, RepositoryState};
 pub use service::{ActiveBundle, MAX_BATCH, ServiceShared};

@@ -7,13 +7,14 @@
 //! once per batch, so a swap never splits a batch and queued observations survive it.
 
 use crate::engine::{BatchInput, Engine};
+use crate::history::ObservationHistory;
 use crate::metrics::{DropReason, Metrics};
 use arc_swap::ArcSwapOption;
 use hcswarm_core::{
     ActionMsg, OBSERVATION_LAYOUT_VERSION, ObservationMsg, RobotTopic, SwarmKeys, WIRE_VERSION,
     WireError, WireMessage,
 };
-use std::collections::{HashMap, VecDeque};
+use std::collections::HashMap;
 use std::sync::mpsc::Receiver;
 use std::sync::{Arc, Mutex};
 use std::time::Instant;
@@ -75,32 +76,10 @@ pub fn decode_sample(
     }
 }
 
-/// A robot's recent observations.
+/// A robot's recent observations and its agent index.
 struct RobotHistory {
-    episode: u64,
-    last_seq: u64,
-    /// Newest first; always exactly H rows once started.
-    rows: VecDeque<Vec<f32>>,
+    history: ObservationHistory,
     agent_index: usize,
-}
-
-impl RobotHistory {
-    /// Records `obs`; a new episode or a sequence number going backwards restarts the
-    /// history, padded with copies of the first observation (as the trainer does).
-    fn push(&mut self, episode: u64, seq: u64, obs: &[f32], h: usize) {
-        let restart = episode != self.episode || seq < self.last_seq || self.rows.len() != h;
-        if restart {
-            self.rows.clear();
-            self.rows.extend((0..h).map(|_| obs.to_vec()));
-        } else {
-            let mut row = self.rows.pop_back().expect("h >= 1 rows");
-            row.clear();
-            row.extend_from_slice(obs);
-            self.rows.push_front(row);
-        }
-        self.episode = episode;
-        self.last_seq = seq;
-    }
 }
 
 /// The worker: drains the queue and answers.
@@ -195,15 +174,15 @@ impl Worker {
                 .histories
                 .entry(inc.key_robot.clone())
                 .or_insert_with(|| RobotHistory {
-                    episode: inc.msg.episode,
-                    last_seq: inc.msg.seq,
-                    rows: VecDeque::new(),
+                    history: ObservationHistory::new(),
                     agent_index: order
                         .iter()
                         .position(|r| *r == inc.key_robot)
                         .unwrap_or(next_index),
                 });
-            entry.push(inc.msg.episode, inc.msg.seq, &inc.msg.obs, h);
+            entry
+                .history
+                .push(inc.msg.episode, inc.msg.seq, &inc.msg.obs, h);
         }
         // Group by actor (one group unless the bundle has one actor per agent index).
         let mut groups: Vec<Vec<&Incoming>> = vec![Vec::new(); actors];
@@ -219,9 +198,9 @@ impl Worker {
             self.history.clear();
             for inc in &group {
                 self.obs.extend_from_slice(&inc.msg.obs);
-                for row in &self.histories[&inc.key_robot].rows {
-                    self.history.extend_from_slice(row);
-                }
+                self.histories[&inc.key_robot]
+                    .history
+                    .extend_into(&mut self.history);
             }
             debug_assert_eq!(self.history.len(), group.len() * h * d);
             let started = Instant::now();

@@ -266,7 +266,9 @@ impl Trainer {
         let actor = self.actor().valid();
         let critic = self.critic().valid();
         let device = actor.log_std.val().device();
-        let std: Vec<f32> = to_vec(actor.log_std.val().exp());
+        let log_std = to_vec(actor.log_std.val());
+        let std: Vec<f32> = log_std.iter().map(|v| v.exp()).collect();
+        let log_std_sum: f32 = log_std.iter().sum();
         let (b, n, od, sd) = (
             self.env.batch_size(),
             self.env.n_agents(),
@@ -295,7 +297,6 @@ impl Trainer {
                 .for_each(|z| *z = rng.sample(StandardNormal));
             let actions = &mut r.actions[t * rows * ACTION_DIM..(t + 1) * rows * ACTION_DIM];
             let log_probs = &mut r.log_probs[t * rows..(t + 1) * rows];
-            let log_std_sum: f32 = std.iter().map(|s| s.ln()).sum();
             for (row, log_prob) in log_probs.iter_mut().enumerate() {
                 let mut quad = 0.0;
                 for (d, sd) in std.iter().enumerate() {

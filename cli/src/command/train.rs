@@ -5,7 +5,7 @@ use burn::tensor::Device;
 use clap::Args;
 use hcswarm_bundle::read_bundle;
 use hcswarm_core::Task;
-use hcswarm_policy_server::{BatchInput, Engine};
+use hcswarm_policy_server::{BatchInput, Engine, ObservationHistory};
 use hcswarm_sim::{PolicyInput, TaskConfig, TeamPolicy};
 use hcswarm_train::checkpoint::{CHECKPOINT_FILE, Checkpoint};
 use hcswarm_train::eval::{CheckpointPolicy, EvalReport, evaluate};
@@ -298,42 +298,48 @@ fn print_report(r: &EvalReport, json: bool) {
     );
 }
 
-/// A bundle run by the policy server's engine (tract), with the server's history rule: the
-/// last H observations per robot, padded with the episode's first.
+/// A bundle run by the policy server's engine (tract), with the server's history rule.
 struct BundlePolicy {
     engine: Engine,
-    history: Vec<Vec<f32>>,
+    histories: Vec<ObservationHistory>,
+    episode: u64,
+    step: u64,
 }
 
 impl BundlePolicy {
     fn new(engine: Engine) -> Self {
         Self {
             engine,
-            history: Vec::new(),
+            histories: Vec::new(),
+            episode: 0,
+            step: 0,
         }
     }
 }
 
 impl TeamPolicy for BundlePolicy {
-    fn reset(&mut self, _n_agents: usize) {
-        self.history.clear();
+    fn reset(&mut self, n_agents: usize) {
+        self.histories = vec![ObservationHistory::new(); n_agents];
+        self.episode += 1;
+        self.step = 0;
     }
 
     fn act(&mut self, input: &PolicyInput<'_>, actions: &mut [[f32; 2]]) {
         let d = self.engine.manifest().observation.size;
         let h = self.engine.manifest().history;
         let n = actions.len();
-        if self.history.is_empty() {
-            // Start of an episode: every row is the first observation.
-            self.history = (0..n)
-                .map(|i| input.observations[i * d..(i + 1) * d].repeat(h))
-                .collect();
-        } else {
-            for (i, rows) in self.history.iter_mut().enumerate() {
-                rows.copy_within(0..(h - 1) * d, d);
-                rows[..d].copy_from_slice(&input.observations[i * d..(i + 1) * d]);
-            }
+        if self.histories.len() != n {
+            self.reset(n);
         }
+        for (i, history) in self.histories.iter_mut().enumerate() {
+            history.push(
+                self.episode,
+                self.step,
+                &input.observations[i * d..(i + 1) * d],
+                h,
+            );
+        }
+        self.step += 1;
         let per_index = self.engine.actor_count() > 1;
         let groups: Vec<Vec<usize>> = if per_index {
             (0..n).map(|i| vec![i]).collect()
@@ -341,14 +347,12 @@ impl TeamPolicy for BundlePolicy {
             vec![(0..n).collect()]
         };
         for robots in groups {
-            let obs: Vec<f32> = robots
-                .iter()
-                .flat_map(|&i| input.observations[i * d..(i + 1) * d].iter().copied())
-                .collect();
-            let history: Vec<f32> = robots
-                .iter()
-                .flat_map(|&i| self.history[i].iter().copied())
-                .collect();
+            let mut obs = Vec::with_capacity(robots.len() * d);
+            let mut history = Vec::with_capacity(robots.len() * h * d);
+            for &i in &robots {
+                obs.extend_from_slice(&input.observations[i * d..(i + 1) * d]);
+                self.histories[i].extend_into(&mut history);
+            }
             let batch = BatchInput {
                 obs: &obs,
                 history: &history,

@@ -1,196 +1,75 @@
-//! Planar geometry: vectors and poses in metres and radians.
+//! Planar geometry on nalgebra: points, vectors and poses in metres and radians, and the
+//! task's static obstacles.
+//!
+//! Positions are [`Point`]s, displacements and velocities [`Vec2`]s, poses [`Pose2`]s
+//! (an [`Isometry2`]: the rotation from the body frame, x forward and y left, to the world
+//! frame, then the translation to the axle centre). These are nalgebra's own types, so
+//! other Rust robotics code takes them as they are; [`PoseExt`] adds the few names the
+//! rest of hcswarm reads poses by.
 
+pub use nalgebra::{Isometry2, Point2, UnitComplex, Vector2};
 use serde::{Deserialize, Serialize};
-use std::ops::{Add, AddAssign, Mul, Neg, Sub, SubAssign};
 
 /// A planar vector (metres, or metres per second).
-#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize)]
-pub struct Vec2 {
-    pub x: f32,
-    pub y: f32,
+pub type Vec2 = Vector2<f32>;
+/// A planar position in metres.
+pub type Point = Point2<f32>;
+/// A planar pose: body frame to world frame.
+pub type Pose2 = Isometry2<f32>;
+
+/// The pose at `(x, y)` with heading `heading` (radians, counter-clockwise from +x).
+pub fn pose(x: f32, y: f32, heading: f32) -> Pose2 {
+    Isometry2::new(Vec2::new(x, y), heading)
 }
 
-impl Vec2 {
-    /// The zero vector.
-    pub const ZERO: Vec2 = Vec2 { x: 0.0, y: 0.0 };
-
-    pub const fn new(x: f32, y: f32) -> Self {
-        Self { x, y }
-    }
-
-    /// Unit vector at angle `theta` (radians, counter-clockwise from +x).
-    pub fn from_angle(theta: f32) -> Self {
-        let (s, c) = theta.sin_cos();
-        Self { x: c, y: s }
-    }
-
-    pub fn dot(self, other: Vec2) -> f32 {
-        self.x * other.x + self.y * other.y
-    }
-
-    /// The z component of the 3-D cross product.
-    pub fn cross(self, other: Vec2) -> f32 {
-        self.x * other.y - self.y * other.x
-    }
-
-    pub fn norm_squared(self) -> f32 {
-        self.dot(self)
-    }
-
-    pub fn norm(self) -> f32 {
-        self.norm_squared().sqrt()
-    }
-
-    /// Rotates by `theta` radians counter-clockwise.
-    pub fn rotated(self, theta: f32) -> Self {
-        let (s, c) = theta.sin_cos();
-        self.rotated_by(c, s)
-    }
-
-    /// Rotates by the angle whose cosine and sine are given.
-    pub fn rotated_by(self, cos: f32, sin: f32) -> Self {
-        Self {
-            x: cos * self.x - sin * self.y,
-            y: sin * self.x + cos * self.y,
-        }
-    }
-
-    /// This vector scaled to at most `max_norm`, direction kept.
-    pub fn clamped_norm(self, max_norm: f32) -> Self {
-        let n = self.norm();
-        if n > max_norm && n > 0.0 {
-            self * (max_norm / n)
-        } else {
-            self
-        }
-    }
-
-    pub fn is_finite(self) -> bool {
-        self.x.is_finite() && self.y.is_finite()
-    }
+/// Unit vector at angle `theta` (radians, counter-clockwise from +x).
+pub fn unit_vector(theta: f32) -> Vec2 {
+    let (s, c) = theta.sin_cos();
+    Vec2::new(c, s)
 }
 
-impl Add for Vec2 {
-    type Output = Vec2;
-    fn add(self, o: Vec2) -> Vec2 {
-        Vec2::new(self.x + o.x, self.y + o.y)
-    }
+/// Whether both components are finite.
+pub fn is_finite(v: &Vec2) -> bool {
+    v.x.is_finite() && v.y.is_finite()
 }
 
-impl AddAssign for Vec2 {
-    fn add_assign(&mut self, o: Vec2) {
-        self.x += o.x;
-        self.y += o.y;
-    }
+/// The mean of `points`, or `None` when there are none.
+pub fn centroid<'a>(points: impl IntoIterator<Item = &'a Point>) -> Option<Point> {
+    let (sum, n) = points
+        .into_iter()
+        .fold((Vec2::zeros(), 0usize), |(s, n), p| (s + p.coords, n + 1));
+    (n > 0).then(|| Point::from(sum / n as f32))
 }
 
-impl Sub for Vec2 {
-    type Output = Vec2;
-    fn sub(self, o: Vec2) -> Vec2 {
-        Vec2::new(self.x - o.x, self.y - o.y)
-    }
+/// The names hcswarm reads a [`Pose2`] by.
+pub trait PoseExt {
+    /// Position of the axle centre.
+    fn position(&self) -> Point;
+    /// Heading in (-pi, pi].
+    fn heading(&self) -> f32;
+    /// Unit vector along the heading, in the world frame.
+    fn forward(&self) -> Vec2;
+    /// Whether every component is finite.
+    fn is_finite(&self) -> bool;
 }
 
-impl SubAssign for Vec2 {
-    fn sub_assign(&mut self, o: Vec2) {
-        self.x -= o.x;
-        self.y -= o.y;
-    }
-}
-
-impl Mul<f32> for Vec2 {
-    type Output = Vec2;
-    fn mul(self, k: f32) -> Vec2 {
-        Vec2::new(self.x * k, self.y * k)
-    }
-}
-
-impl Neg for Vec2 {
-    type Output = Vec2;
-    fn neg(self) -> Vec2 {
-        Vec2::new(-self.x, -self.y)
-    }
-}
-
-/// A planar pose: position in metres and heading in radians (counter-clockwise from +x).
-#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize)]
-pub struct Pose2 {
-    pub position: Vec2,
-    pub heading: f32,
-}
-
-impl Pose2 {
-    pub const fn new(x: f32, y: f32, heading: f32) -> Self {
-        Self {
-            position: Vec2::new(x, y),
-            heading,
-        }
+impl PoseExt for Pose2 {
+    fn position(&self) -> Point {
+        Point::from(self.translation.vector)
     }
 
-    /// Unit vector along the heading.
-    pub fn forward(&self) -> Vec2 {
-        Vec2::from_angle(self.heading)
+    fn heading(&self) -> f32 {
+        self.rotation.angle()
     }
 
-    /// A world-frame point expressed in this pose's body frame (x forward, y left).
-    pub fn world_to_body_point(&self, p: Vec2) -> Vec2 {
-        self.world_to_body_vector(p - self.position)
+    fn forward(&self) -> Vec2 {
+        Vec2::new(self.rotation.re, self.rotation.im)
     }
 
-    /// A world-frame direction expressed in this pose's body frame.
-    pub fn world_to_body_vector(&self, v: Vec2) -> Vec2 {
-        v.rotated(-self.heading)
-    }
-
-    /// A body-frame direction expressed in the world frame.
-    pub fn body_to_world_vector(&self, v: Vec2) -> Vec2 {
-        v.rotated(self.heading)
-    }
-}
-
-/// Wraps an angle to (-pi, pi].
-pub fn wrap_angle(theta: f32) -> f32 {
-    use std::f32::consts::{PI, TAU};
-    // Fast path for the common case of a small step past the boundary.
-    if theta > -PI && theta <= PI {
-        return theta;
-    }
-    if theta > PI && theta <= PI + TAU {
-        return theta - TAU;
-    }
-    if theta <= -PI && theta > -PI - TAU {
-        return theta + TAU;
-    }
-    let mut t = theta % TAU;
-    if t > PI {
-        t -= TAU;
-    } else if t <= -PI {
-        t += TAU;
-    }
-    t
-}
-
-/// A rigid planar motion: rotate by `rotation` about the origin, then translate.
-#[derive(Clone, Copy, Debug, PartialEq)]
-pub struct RigidTransform {
-    pub rotation: f32,
-    pub translation: Vec2,
-}
-
-impl RigidTransform {
-    pub fn apply_point(&self, p: Vec2) -> Vec2 {
-        p.rotated(self.rotation) + self.translation
-    }
-
-    pub fn apply_vector(&self, v: Vec2) -> Vec2 {
-        v.rotated(self.rotation)
-    }
-
-    pub fn apply_pose(&self, pose: Pose2) -> Pose2 {
-        Pose2 {
-            position: self.apply_point(pose.position),
-            heading: wrap_angle(pose.heading + self.rotation),
-        }
+    fn is_finite(&self) -> bool {
+        is_finite(&self.translation.vector)
+            && self.rotation.re.is_finite()
+            && self.rotation.im.is_finite()
     }
 }
 
@@ -198,12 +77,12 @@ impl RigidTransform {
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
 pub enum Obstacle {
     Circle {
-        centre: Vec2,
+        centre: Point,
         radius: f32,
     },
     /// An axis-aligned box.
     Box {
-        centre: Vec2,
+        centre: Point,
         half_extents: Vec2,
     },
 }
@@ -211,7 +90,7 @@ pub enum Obstacle {
 impl Obstacle {
     /// The point of the obstacle's boundary closest to `p` (for a point inside: `p` itself
     /// pushed to the nearest face for boxes, radially for circles).
-    pub fn nearest_point(&self, p: Vec2) -> Vec2 {
+    pub fn nearest_point(&self, p: Point) -> Point {
         match *self {
             Obstacle::Circle { centre, radius } => {
                 let d = p - centre;
@@ -246,8 +125,22 @@ impl Obstacle {
         }
     }
 
+    /// Unit normal of the boundary at its point closest to `p`, pointing out of the
+    /// obstacle (also when `p` is inside); `None` where no direction is defined (the centre
+    /// of a circle).
+    pub fn outward_normal(&self, p: Point) -> Option<Vec2> {
+        let q = self.nearest_point(p);
+        let d = match *self {
+            Obstacle::Circle { centre, .. } => p - centre,
+            Obstacle::Box { .. } if self.contains(p) => q - p,
+            Obstacle::Box { .. } => p - q,
+        };
+        let n = d.norm();
+        (n > 1e-9).then(|| d / n)
+    }
+
     /// Cheap test that a disc of radius `r` at `p` cannot touch the obstacle.
-    pub fn clear_of(&self, p: Vec2, r: f32) -> bool {
+    pub fn clear_of(&self, p: Point, r: f32) -> bool {
         match *self {
             Obstacle::Circle { centre, radius } => {
                 (p - centre).norm_squared() >= (radius + r) * (radius + r)
@@ -263,7 +156,7 @@ impl Obstacle {
     }
 
     /// Whether `p` lies inside the obstacle.
-    pub fn contains(&self, p: Vec2) -> bool {
+    pub fn contains(&self, p: Point) -> bool {
         match *self {
             Obstacle::Circle { centre, radius } => (p - centre).norm_squared() < radius * radius,
             Obstacle::Box {
@@ -277,7 +170,7 @@ impl Obstacle {
     }
 
     /// Signed distance from `p` to the obstacle's boundary (negative inside).
-    pub fn signed_distance(&self, p: Vec2) -> f32 {
+    pub fn signed_distance(&self, p: Point) -> f32 {
         let d = (self.nearest_point(p) - p).norm();
         if self.contains(p) { -d } else { d }
     }
@@ -290,36 +183,65 @@ mod tests {
     #[test]
     fn box_nearest_point_and_containment() {
         let b = Obstacle::Box {
-            centre: Vec2::new(1.0, 0.0),
+            centre: Point::new(1.0, 0.0),
             half_extents: Vec2::new(0.2, 0.1),
         };
-        assert_eq!(b.nearest_point(Vec2::new(0.0, 0.0)), Vec2::new(0.8, 0.0));
-        assert_eq!(b.nearest_point(Vec2::new(1.5, 0.5)), Vec2::new(1.2, 0.1));
-        assert!(b.contains(Vec2::new(1.05, 0.02)));
-        assert_eq!(b.nearest_point(Vec2::new(1.05, 0.08)), Vec2::new(1.05, 0.1));
-        assert!(b.signed_distance(Vec2::new(1.05, 0.08)) < 0.0);
+        assert_eq!(b.nearest_point(Point::new(0.0, 0.0)), Point::new(0.8, 0.0));
+        assert_eq!(b.nearest_point(Point::new(1.5, 0.5)), Point::new(1.2, 0.1));
+        assert!(b.contains(Point::new(1.05, 0.02)));
+        assert_eq!(
+            b.nearest_point(Point::new(1.05, 0.08)),
+            Point::new(1.05, 0.1)
+        );
+        assert!(b.signed_distance(Point::new(1.05, 0.08)) < 0.0);
+        // Outward normals, from outside and from inside.
+        assert_eq!(
+            b.outward_normal(Point::new(0.5, 0.0)),
+            Some(Vec2::new(-1.0, 0.0))
+        );
+        assert_eq!(
+            b.outward_normal(Point::new(1.05, 0.08)),
+            Some(Vec2::new(0.0, 1.0))
+        );
+        let c = Obstacle::Circle {
+            centre: Point::new(0.0, 0.0),
+            radius: 0.2,
+        };
+        assert_eq!(c.outward_normal(Point::new(0.0, 0.0)), None);
+        assert_eq!(
+            c.outward_normal(Point::new(0.0, -0.1)),
+            Some(Vec2::new(0.0, -1.0))
+        );
     }
 
     #[test]
-    fn body_frame_round_trip() {
-        let pose = Pose2::new(1.0, -2.0, 0.7);
-        let p = Vec2::new(0.3, 0.4);
-        let body = pose.world_to_body_point(p);
-        let back = pose.body_to_world_vector(body) + pose.position;
-        assert!((back - p).norm() < 1e-6);
+    fn pose_names_and_body_frame_round_trip() {
+        let pose = pose(1.0, -2.0, 0.7);
+        assert_eq!(pose.position(), Point::new(1.0, -2.0));
+        assert!((pose.heading() - 0.7).abs() < 1e-6);
+        assert!((pose.forward() - unit_vector(0.7)).norm() < 1e-6);
+        let p = Point::new(0.3, 0.4);
+        let body = pose.inverse_transform_point(&p);
+        assert!((pose.transform_point(&body) - p).norm() < 1e-6);
         // A point straight ahead is on the body x axis.
-        let ahead = pose.position + pose.forward() * 0.5;
-        let b = pose.world_to_body_point(ahead);
+        let ahead = pose.position() + pose.forward() * 0.5;
+        let b = pose.inverse_transform_point(&ahead);
         assert!((b.x - 0.5).abs() < 1e-6 && b.y.abs() < 1e-6);
+        // Headings come back wrapped to (-pi, pi].
+        assert!(
+            (super::pose(0.0, 0.0, 4.0).heading() - (4.0 - std::f32::consts::TAU)).abs() < 1e-5
+        );
+        assert!(!Pose2::new(Vec2::new(f32::NAN, 0.0), 0.0).is_finite());
     }
 
     #[test]
-    fn wrap_angle_stays_in_range() {
-        for k in -20..20 {
-            let t = k as f32 * 0.9;
-            let w = wrap_angle(t);
-            assert!(w > -std::f32::consts::PI - 1e-6 && w <= std::f32::consts::PI + 1e-6);
-            assert!((w.sin() - t.sin()).abs() < 1e-4 && (w.cos() - t.cos()).abs() < 1e-4);
-        }
+    fn centroid_of_points() {
+        assert_eq!(centroid(&[]), None);
+        let pts = [
+            Point::new(0.0, 0.0),
+            Point::new(1.0, 0.0),
+            Point::new(0.5, 3.0),
+        ];
+        assert_eq!(centroid(&pts), Some(Point::new(0.5, 1.0)));
     }
 }

@@ -1,5 +1,6 @@
 //! hcswarm's shared contracts; no I/O.
 //!
+//! - [`Point`], [`Vec2`], [`Pose2`]: nalgebra's planar types; [`Obstacle`].
 //! - [`Calibration`], [`WheelSpeeds`], [`Twist`]: E-puck2 differential-drive kinematics.
 //! - [`Percept`] and [`encode_observation`]: the one observation encoder, layout
 //!   [`OBSERVATION_LAYOUT_VERSION`], and [`encode_global_state`] for the critic.
@@ -21,7 +22,10 @@ pub mod observation;
 pub mod percept;
 pub mod task;
 
-pub use geometry::{Obstacle, Pose2, RigidTransform, Vec2, wrap_angle};
+pub use geometry::{
+    Isometry2, Obstacle, Point, Point2, Pose2, PoseExt, UnitComplex, Vec2, Vector2, centroid,
+    is_finite, pose, unit_vector,
+};
 pub use keys::{InvalidChunk, RobotTopic, SwarmKeys, check_chunk};
 pub use kinematics::{
     Calibration, DEFAULT_PROJECTION_DISTANCE_M, Twist, WheelSpeeds, action_to_twist,

@@ -27,7 +27,7 @@
 //!   then [`K_OBSTACLES`] obstacle slots, nearest first: `present, x / R, y / R` of the
 //!   obstacle's closest surface point (zero when beyond `R`).
 
-use crate::geometry::{Pose2, Vec2};
+use crate::geometry::{Point, Pose2, PoseExt};
 use crate::kinematics::Calibration;
 use crate::percept::Percept;
 use crate::task::Task;
@@ -110,7 +110,8 @@ pub fn encode_observation(
         });
     }
     out.fill(0.0);
-    let frame = BodyFrame::new(percept.pose);
+    let frame = percept.pose;
+    let here = frame.position();
     let inv_r = 1.0 / config.sensing_radius_m;
     let inv_a = 1.0 / config.arena_half_extent_m;
     let inv_v = 1.0 / config.top_speed;
@@ -119,10 +120,14 @@ pub fn encode_observation(
 
     out[0] = percept.twist.v * inv_v;
     out[1] = percept.twist.w / config.top_turn_rate;
-    let centre = frame.point(percept.arena_centre) * inv_a;
+    let centre = frame.inverse_transform_point(&percept.arena_centre) * inv_a;
     out[2] = centre.x;
     out[3] = centre.y;
-    let wall = (frame.point(percept.nearest_wall_point) * inv_r).clamped_norm(1.0);
+    let wall = (frame
+        .inverse_transform_point(&percept.nearest_wall_point)
+        .coords
+        * inv_r)
+        .cap_magnitude(1.0);
     out[4] = wall.x;
     out[5] = wall.y;
 
@@ -130,13 +135,13 @@ pub fn encode_observation(
         percept
             .neighbours
             .iter()
-            .map(|n| (n.pose.position - percept.pose.position).norm_squared()),
+            .map(|n| (n.pose.position() - here).norm_squared()),
         r2,
     );
     for (slot, idx) in nearest.into_iter().map_while(|i| i).enumerate() {
         let n = &percept.neighbours[idx];
-        let p = frame.point(n.pose.position) * inv_r;
-        let v = frame.vector(n.velocity - own_velocity) * inv_v;
+        let p = frame.inverse_transform_point(&n.pose.position()) * inv_r;
+        let v = frame.inverse_transform_vector(&(n.velocity - own_velocity)) * inv_v;
         let base = 6 + slot * NEIGHBOUR_FIELDS;
         out[base..base + NEIGHBOUR_FIELDS].copy_from_slice(&[1.0, p.x, p.y, v.x, v.y]);
     }
@@ -146,18 +151,17 @@ pub fn encode_observation(
         Task::Rendezvous => {}
         Task::PredatorPrey => {
             if let Some(prey) = percept.prey
-                && (prey.position - percept.pose.position).norm_squared() <= r2
+                && (prey.position - here).norm_squared() <= r2
             {
-                let p = frame.point(prey.position) * inv_r;
-                let v = frame.vector(prey.velocity - own_velocity) * inv_v;
+                let p = frame.inverse_transform_point(&prey.position) * inv_r;
+                let v = frame.inverse_transform_vector(&(prey.velocity - own_velocity)) * inv_v;
                 task_fields.copy_from_slice(&[1.0, p.x, p.y, v.x, v.y]);
             }
         }
         Task::Navigation => {
             if let Some(target) = percept.target {
-                let p = frame.point(target.centre) * inv_a;
-                let inside = (target.centre - percept.pose.position).norm_squared()
-                    <= target.radius * target.radius;
+                let p = frame.inverse_transform_point(&target.centre) * inv_a;
+                let inside = (target.centre - here).norm_squared() <= target.radius * target.radius;
                 task_fields[0] = p.x;
                 task_fields[1] = p.y;
                 task_fields[2] = if inside { 1.0 } else { 0.0 };
@@ -166,11 +170,12 @@ pub fn encode_observation(
                 percept
                     .obstacles
                     .iter()
-                    .map(|o| (o.nearest_point - percept.pose.position).norm_squared()),
+                    .map(|o| (o.nearest_point - here).norm_squared()),
                 r2,
             );
             for (slot, idx) in nearest.into_iter().map_while(|i| i).enumerate() {
-                let p = frame.point(percept.obstacles[idx].nearest_point) * inv_r;
+                let p =
+                    frame.inverse_transform_point(&percept.obstacles[idx].nearest_point) * inv_r;
                 let base = 3 + slot * 3;
                 task_fields[base..base + 3].copy_from_slice(&[1.0, p.x, p.y]);
             }
@@ -207,32 +212,6 @@ fn nearest_in_range<const K: usize>(
     best.map(|(_, idx)| idx)
 }
 
-/// World-to-body transform with the rotation precomputed.
-struct BodyFrame {
-    origin: Vec2,
-    cos: f32,
-    sin: f32,
-}
-
-impl BodyFrame {
-    fn new(pose: Pose2) -> Self {
-        let (sin, cos) = pose.heading.sin_cos();
-        Self {
-            origin: pose.position,
-            cos,
-            sin: -sin,
-        }
-    }
-
-    fn vector(&self, v: Vec2) -> Vec2 {
-        v.rotated_by(self.cos, self.sin)
-    }
-
-    fn point(&self, p: Vec2) -> Vec2 {
-        self.vector(p - self.origin)
-    }
-}
-
 /// One robot in the global state.
 #[derive(Clone, Copy, Debug, Default, PartialEq)]
 pub struct GlobalRobot {
@@ -257,7 +236,7 @@ pub const fn global_state_size(task: Task, n_agents: usize) -> usize {
 pub fn encode_global_state(
     task: Task,
     config: &EncoderConfig,
-    arena_centre: Vec2,
+    arena_centre: Point,
     robots: &[GlobalRobot],
     prey: Option<crate::percept::TrackPercept>,
     time_fraction: f32,
@@ -274,8 +253,8 @@ pub fn encode_global_state(
     let inv_a = 1.0 / config.arena_half_extent_m;
     let inv_v = 1.0 / config.top_speed;
     for (chunk, r) in out.chunks_exact_mut(6).zip(robots) {
-        let p = (r.pose.position - arena_centre) * inv_a;
-        let (s, c) = r.pose.heading.sin_cos();
+        let p = (r.pose.position() - arena_centre) * inv_a;
+        let (c, s) = (r.pose.rotation.re, r.pose.rotation.im);
         chunk.copy_from_slice(&[
             p.x,
             p.y,
@@ -299,7 +278,7 @@ pub fn encode_global_state(
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::geometry::RigidTransform;
+    use crate::geometry::{Isometry2, Vec2, pose};
     use crate::kinematics::Twist;
     use crate::percept::{NeighbourPercept, ObstaclePercept, TargetPercept, TrackPercept};
 
@@ -309,11 +288,11 @@ mod tests {
 
     fn scene() -> Percept {
         let neighbour = |x, y, h, vx, vy| NeighbourPercept {
-            pose: Pose2::new(x, y, h),
+            pose: pose(x, y, h),
             velocity: Vec2::new(vx, vy),
         };
         Percept {
-            pose: Pose2::new(0.2, -0.1, 0.6),
+            pose: pose(0.2, -0.1, 0.6),
             twist: Twist { v: 0.08, w: -1.2 },
             neighbours: vec![
                 neighbour(0.5, 0.3, 1.0, 0.01, 0.02),
@@ -323,49 +302,49 @@ mod tests {
                 neighbour(0.0, 0.2, 2.5, 0.03, -0.03),
                 neighbour(0.6, -0.6, 1.5, 0.0, 0.0),
             ],
-            arena_centre: Vec2::ZERO,
-            nearest_wall_point: Vec2::new(0.2, -1.0),
+            arena_centre: Point::origin(),
+            nearest_wall_point: Point::new(0.2, -1.0),
             prey: Some(TrackPercept {
-                position: Vec2::new(-0.2, 0.3),
+                position: Point::new(-0.2, 0.3),
                 velocity: Vec2::new(0.05, 0.0),
             }),
             target: Some(TargetPercept {
-                centre: Vec2::new(0.0, 0.7),
+                centre: Point::new(0.0, 0.7),
                 radius: 0.25,
             }),
             obstacles: vec![
                 ObstaclePercept {
-                    nearest_point: Vec2::new(-0.2, 0.1),
+                    nearest_point: Point::new(-0.2, 0.1),
                 },
                 ObstaclePercept {
-                    nearest_point: Vec2::new(0.3, 0.05),
+                    nearest_point: Point::new(0.3, 0.05),
                 },
                 ObstaclePercept {
-                    nearest_point: Vec2::new(0.9, 0.9),
+                    nearest_point: Point::new(0.9, 0.9),
                 },
             ],
             ir_proximity: None,
         }
     }
 
-    fn transformed(p: &Percept, t: &RigidTransform) -> Percept {
+    fn transformed(p: &Percept, t: &Isometry2<f32>) -> Percept {
         let mut q = p.clone();
-        q.pose = t.apply_pose(p.pose);
+        q.pose = t * p.pose;
         for n in &mut q.neighbours {
-            n.pose = t.apply_pose(n.pose);
-            n.velocity = t.apply_vector(n.velocity);
+            n.pose = t * n.pose;
+            n.velocity = t.transform_vector(&n.velocity);
         }
-        q.arena_centre = t.apply_point(p.arena_centre);
-        q.nearest_wall_point = t.apply_point(p.nearest_wall_point);
+        q.arena_centre = t.transform_point(&p.arena_centre);
+        q.nearest_wall_point = t.transform_point(&p.nearest_wall_point);
         if let Some(prey) = &mut q.prey {
-            prey.position = t.apply_point(prey.position);
-            prey.velocity = t.apply_vector(prey.velocity);
+            prey.position = t.transform_point(&prey.position);
+            prey.velocity = t.transform_vector(&prey.velocity);
         }
         if let Some(target) = &mut q.target {
-            target.centre = t.apply_point(target.centre);
+            target.centre = t.transform_point(&target.centre);
         }
         for o in &mut q.obstacles {
-            o.nearest_point = t.apply_point(o.nearest_point);
+            o.nearest_point = t.transform_point(&o.nearest_point);
         }
         q
     }
@@ -394,10 +373,7 @@ mod tests {
             (-2.9, -5.0, 7.5),
             (3.0, 0.1, 0.2),
         ] {
-            let t = RigidTransform {
-                rotation,
-                translation: Vec2::new(tx, ty),
-            };
+            let t = Isometry2::new(Vec2::new(tx, ty), rotation);
             let moved = transformed(&base, &t);
             for task in Task::ALL {
                 let a = encode_observation_vec(task, &config(), &base);
@@ -429,7 +405,7 @@ mod tests {
 
         // With only far neighbours, every slot is zero.
         let mut lonely = scene();
-        lonely.neighbours.retain(|n| n.pose.position.x > 0.85);
+        lonely.neighbours.retain(|n| n.pose.position().x > 0.85);
         let obs = encode_observation_vec(Task::Rendezvous, &config(), &lonely);
         assert!(obs[6..].iter().all(|&x| x == 0.0));
     }
@@ -439,7 +415,7 @@ mod tests {
         let mut p = scene();
         let seen = encode_observation_vec(Task::PredatorPrey, &config(), &p);
         assert_eq!(seen[COMMON_OBSERVATION_SIZE], 1.0);
-        p.prey.as_mut().unwrap().position = Vec2::new(1.5, 1.5);
+        p.prey.as_mut().unwrap().position = Point::new(1.5, 1.5);
         let hidden = encode_observation_vec(Task::PredatorPrey, &config(), &p);
         assert!(hidden[COMMON_OBSERVATION_SIZE..].iter().all(|&x| x == 0.0));
         p.prey = None;
@@ -462,11 +438,11 @@ mod tests {
     fn global_state_layout() {
         let robots = [
             GlobalRobot {
-                pose: Pose2::new(0.5, -0.5, 0.0),
+                pose: pose(0.5, -0.5, 0.0),
                 twist: Twist { v: 0.1, w: 0.0 },
             },
             GlobalRobot {
-                pose: Pose2::new(-0.2, 0.1, 1.57),
+                pose: pose(-0.2, 0.1, 1.57),
                 twist: Twist::default(),
             },
         ];
@@ -474,7 +450,7 @@ mod tests {
         encode_global_state(
             Task::PredatorPrey,
             &config(),
-            Vec2::ZERO,
+            Point::origin(),
             &robots,
             None,
             0.25,

@@ -4,7 +4,7 @@
 //! from motion capture and the robot's sensors. The observation encoder turns a percept
 //! into the policy's egocentric input, so both paths feed the policy identically.
 
-use crate::geometry::{Pose2, Vec2};
+use crate::geometry::{Point, Pose2, PoseExt, Vec2};
 use crate::kinematics::Twist;
 use serde::{Deserialize, Serialize};
 
@@ -18,9 +18,9 @@ pub struct Percept {
     /// Other robots of the team; the encoder keeps the nearest ones within sensing range.
     pub neighbours: Vec<NeighbourPercept>,
     /// Centre of the arena.
-    pub arena_centre: Vec2,
+    pub arena_centre: Point,
     /// Closest point of the arena boundary.
-    pub nearest_wall_point: Vec2,
+    pub nearest_wall_point: Point,
     /// The prey (Predator-Prey only), when the robot has a fix on it.
     pub prey: Option<TrackPercept>,
     /// The target region (Navigation only).
@@ -45,21 +45,21 @@ pub struct NeighbourPercept {
 /// A moving point of interest.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize)]
 pub struct TrackPercept {
-    pub position: Vec2,
+    pub position: Point,
     pub velocity: Vec2,
 }
 
 /// A circular target region.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize)]
 pub struct TargetPercept {
-    pub centre: Vec2,
+    pub centre: Point,
     pub radius: f32,
 }
 
 /// A static obstacle, reduced to its surface point closest to the robot.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize)]
 pub struct ObstaclePercept {
-    pub nearest_point: Vec2,
+    pub nearest_point: Point,
 }
 
 impl Percept {

@@ -7,7 +7,7 @@
 //!
 //! Run with: `cargo bench -p hcswarm-safety --bench solve_latency`
 
-use hcswarm_core::{Pose2, Vec2};
+use hcswarm_core::{Point, pose, unit_vector};
 use hcswarm_safety::{
     Arena, FilterStatus, NeighbourState, SafetyConfig, SafetyFilter, SafetyInput,
 };
@@ -42,19 +42,19 @@ fn main() {
                     } else {
                         (if j % 2 == 0 { 0.175 } else { 0.25 }, angle)
                     };
-                    let p = Vec2::from_angle(angle) * radius;
-                    NeighbourState::cooperative(Pose2::new(p.x, p.y, heading))
+                    let p = unit_vector(angle) * radius;
+                    NeighbourState::cooperative(pose(p.x, p.y, heading))
                 })
                 .collect();
             let input = SafetyInput {
-                pose: Pose2::new(0.0, 0.0, jitter),
-                nominal: Vec2::from_angle(0.3 + jitter) * 0.125,
+                pose: pose(0.0, 0.0, jitter),
+                nominal: unit_vector(0.3 + jitter) * 0.125,
                 neighbours: &neighbours,
                 obstacles: &[],
                 // With no neighbour, a nearby wall makes the QP bind.
                 arena: Some(Arena {
-                    min: Vec2::new(-1.0, -1.0),
-                    max: Vec2::new(0.12, 1.0),
+                    min: Point::new(-1.0, -1.0),
+                    max: Point::new(0.12, 1.0),
                 }),
             };
             let start = Instant::now();

@@ -6,7 +6,9 @@ use clarabel::solver::{
     DefaultSettings, DefaultSolver, IPSolver, NonnegativeConeT, SecondOrderConeT, SolverStatus,
     SupportedConeT,
 };
-use hcswarm_core::{Calibration, DEFAULT_PROJECTION_DISTANCE_M, Obstacle, Pose2, Vec2};
+use hcswarm_core::{
+    Calibration, DEFAULT_PROJECTION_DISTANCE_M, Obstacle, Point, Pose2, PoseExt, Vec2, is_finite,
+};
 use serde::{Deserialize, Serialize};
 use std::collections::HashMap;
 use std::time::Instant;
@@ -90,16 +92,16 @@ impl NeighbourState {
 /// An axis-aligned rectangular arena.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
 pub struct Arena {
-    pub min: Vec2,
-    pub max: Vec2,
+    pub min: Point,
+    pub max: Point,
 }
 
 impl Arena {
     /// A square arena of half-side `half_extent` centred on the origin.
     pub fn square(half_extent: f32) -> Self {
         Self {
-            min: Vec2::new(-half_extent, -half_extent),
-            max: Vec2::new(half_extent, half_extent),
+            min: Point::new(-half_extent, -half_extent),
+            max: Point::new(half_extent, half_extent),
         }
     }
 }
@@ -156,8 +158,8 @@ impl SafetyFilter {
     }
 
     /// Projected point of a pose.
-    pub fn projected_point(&self, pose: &Pose2) -> Vec2 {
-        pose.position + pose.forward() * self.config.projection_distance_m
+    pub fn projected_point(&self, pose: &Pose2) -> Point {
+        pose.position() + pose.forward() * self.config.projection_distance_m
     }
 
     /// The safe velocity closest to `input.nominal`; see the crate docs for the guarantees.
@@ -176,11 +178,11 @@ impl SafetyFilter {
     fn build_rows(&mut self, input: &SafetyInput<'_>) -> Result<(), BrakeReason> {
         let c = &self.config;
         self.rows.clear();
-        if !pose_finite(&input.pose) || !input.nominal.is_finite() {
+        if !input.pose.is_finite() || !is_finite(&input.nominal) {
             return Err(BrakeReason::InvalidInput);
         }
         let p = self.projected_point(&input.pose);
-        let centre = input.pose.position;
+        let centre = input.pose.position();
         let gamma = c.barrier_gain as f64;
         let s = c.max_speed as f64;
         let push = |rows: &mut Vec<Row>, id, grad: Vec2, rhs: f64| {
@@ -200,13 +202,13 @@ impl SafetyFilter {
         let ds = c.pair_safety_distance() as f64;
         for (j, n) in input.neighbours.iter().enumerate() {
             let id = ConstraintId::Neighbour(j);
-            if !pose_finite(&n.pose) || n.velocity.is_some_and(|v| !v.is_finite()) {
+            if !n.pose.is_finite() || n.velocity.is_some_and(|v| !is_finite(&v)) {
                 return Err(BrakeReason::InvalidInput);
             }
-            if (n.pose.position - centre).norm() < 2.0 * c.body_radius_m {
+            if (n.pose.position() - centre).norm() < 2.0 * c.body_radius_m {
                 return Err(BrakeReason::Overlap(id));
             }
-            let q = n.pose.position + n.pose.forward() * c.projection_distance_m;
+            let q = n.pose.position() + n.pose.forward() * c.projection_distance_m;
             let d = p - q;
             let dist2 = d.norm_squared() as f64;
             if dist2 < 1e-12 {
@@ -221,7 +223,7 @@ impl SafetyFilter {
             if !n.cooperative
                 && let Some(v) = n.velocity
             {
-                rhs -= 2.0 * d.dot(v) as f64;
+                rhs -= 2.0 * d.dot(&v) as f64;
             }
             push(&mut self.rows, id, d * 2.0, rhs);
         }
@@ -251,7 +253,7 @@ impl SafetyFilter {
         }
 
         if let Some(arena) = input.arena {
-            if !(arena.min.is_finite() && arena.max.is_finite()) {
+            if !(is_finite(&arena.min.coords) && is_finite(&arena.max.coords)) {
                 return Err(BrakeReason::InvalidInput);
             }
             let r = c.body_radius_m;
@@ -382,7 +384,7 @@ impl SafetyFilter {
         }
         // Clip the last 1e-6 of a tolerance so callers see the bound exactly.
         let velocity =
-            Vec2::new((z[0] * s) as f32, (z[1] * s) as f32).clamped_norm(self.config.max_speed);
+            Vec2::new((z[0] * s) as f32, (z[1] * s) as f32).cap_magnitude(self.config.max_speed);
         SafetyOutput {
             velocity,
             intervened: true,
@@ -427,7 +429,7 @@ fn new_solver(
 
 fn brake(reason: BrakeReason) -> SafetyOutput {
     SafetyOutput {
-        velocity: Vec2::ZERO,
+        velocity: Vec2::zeros(),
         intervened: true,
         status: FilterStatus::Braking(reason),
         active: Vec::new(),
@@ -437,16 +439,12 @@ fn brake(reason: BrakeReason) -> SafetyOutput {
     }
 }
 
-fn pose_finite(p: &Pose2) -> bool {
-    p.position.is_finite() && p.heading.is_finite()
-}
-
 fn obstacle_finite(o: &Obstacle) -> bool {
     match *o {
-        Obstacle::Circle { centre, radius } => centre.is_finite() && radius.is_finite(),
+        Obstacle::Circle { centre, radius } => is_finite(&centre.coords) && radius.is_finite(),
         Obstacle::Box {
             centre,
             half_extents,
-        } => centre.is_finite() && half_extents.is_finite(),
+        } => is_finite(&centre.coords) && is_finite(&half_extents),
     }
 }

@@ -26,12 +26,12 @@
 //! while no body overlaps, scaling a safe velocity down (as wheel saturation does) keeps it safe.
 //!
 //! ```
-//! use hcswarm_core::{Pose2, Vec2};
+//! use hcswarm_core::{Vec2, pose};
 //! use hcswarm_safety::{NeighbourState, SafetyConfig, SafetyFilter, SafetyInput};
 //!
 //! let mut filter = SafetyFilter::new(SafetyConfig::default());
-//! let me = Pose2::new(0.0, 0.0, 0.0);
-//! let other = NeighbourState::cooperative(Pose2::new(0.2, 0.0, std::f32::consts::PI));
+//! let me = pose(0.0, 0.0, 0.0);
+//! let other = NeighbourState::cooperative(pose(0.2, 0.0, std::f32::consts::PI));
 //! let out = filter.filter(&SafetyInput {
 //!     pose: me,
 //!     nominal: Vec2::new(0.12, 0.0), // full speed straight at the neighbour

@@ -78,7 +78,7 @@ impl SafetyOutput {
     /// Body-frame twist realising `velocity` for a robot at `pose`.
     pub fn twist(&self, pose: &Pose2, projection_distance_m: f32) -> Twist {
         planar_to_twist(
-            pose.world_to_body_vector(self.velocity),
+            pose.inverse_transform_vector(&self.velocity),
             projection_distance_m,
         )
     }
@@ -96,7 +96,7 @@ impl SafetyOutput {
 
     /// The velocity as a normalised policy action `[ux, uy]` in the robot's body frame.
     pub fn action(&self, pose: &Pose2, top_speed: f32) -> [f32; 2] {
-        let body = pose.world_to_body_vector(self.velocity) * (1.0 / top_speed);
+        let body = pose.inverse_transform_vector(&self.velocity) / top_speed;
         [body.x.clamp(-1.0, 1.0), body.y.clamp(-1.0, 1.0)]
     }
 }

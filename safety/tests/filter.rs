@@ -2,7 +2,7 @@
 //! optimality on random scenes (checked against an independent exact 2-D solver), and
 //! braking on degenerate input.
 
-use hcswarm_core::{Obstacle, Pose2, Vec2};
+use hcswarm_core::{Obstacle, Point, Pose2, PoseExt, Vec2, pose, unit_vector};
 use hcswarm_safety::{
     Arena, BrakeReason, ConstraintId, FilterStatus, NeighbourState, SafetyConfig, SafetyFilter,
     SafetyInput,
@@ -13,7 +13,7 @@ use proptest::prelude::*;
 /// of the filter's code.
 fn constraints(c: &SafetyConfig, input: &SafetyInput<'_>) -> Vec<(Vec2, f32)> {
     let l = c.projection_distance_m;
-    let proj = |pose: &Pose2| pose.position + pose.forward() * l;
+    let proj = |pose: &Pose2| pose.position() + pose.forward() * l;
     let p = proj(&input.pose);
     let gamma = c.barrier_gain;
     let mut out = Vec::new();
@@ -51,12 +51,12 @@ fn reference_solution(cons: &[(Vec2, f32)], u0: Vec2, s: f32) -> Option<Vec2> {
         })
         .collect();
     let feasible = |u: Vec2| {
-        u.norm() <= s * (1.0 + 1e-5) && cons.iter().all(|(a, b)| (a.dot(u) as f64) >= -b - 1e-6)
+        u.norm() <= s * (1.0 + 1e-5) && cons.iter().all(|(a, b)| (a.dot(&u) as f64) >= -b - 1e-6)
     };
-    let mut candidates = vec![u0, u0.clamped_norm(s)];
+    let mut candidates = vec![u0, u0.cap_magnitude(s)];
     for (i, (a, b)) in cons.iter().enumerate() {
         // Projection onto the line a . u = -b.
-        let t = -*b as f32 - a.dot(u0);
+        let t = -*b as f32 - a.dot(&u0);
         candidates.push(u0 + *a * t);
         // The line's intersections with the speed circle.
         let foot = *a * (-*b as f32);
@@ -67,7 +67,7 @@ fn reference_solution(cons: &[(Vec2, f32)], u0: Vec2, s: f32) -> Option<Vec2> {
             candidates.push(foot - tangent);
         }
         for (a2, b2) in &cons[i + 1..] {
-            let det = a.cross(*a2);
+            let det = a.perp(a2);
             if det.abs() > 1e-9 {
                 let (r1, r2) = (-*b as f32, -*b2 as f32);
                 candidates.push(Vec2::new(
@@ -85,7 +85,7 @@ fn reference_solution(cons: &[(Vec2, f32)], u0: Vec2, s: f32) -> Option<Vec2> {
 
 fn base_input(neighbours: &[NeighbourState], nominal: Vec2) -> SafetyInput<'_> {
     SafetyInput {
-        pose: Pose2::new(0.0, 0.0, 0.0),
+        pose: pose(0.0, 0.0, 0.0),
         nominal,
         neighbours,
         obstacles: &[],
@@ -96,8 +96,8 @@ fn base_input(neighbours: &[NeighbourState], nominal: Vec2) -> SafetyInput<'_> {
 #[test]
 fn no_intervention_when_nothing_is_near() {
     let mut f = SafetyFilter::new(SafetyConfig::default());
-    let far = [NeighbourState::cooperative(Pose2::new(0.8, 0.5, 1.0))];
-    for nominal in [Vec2::new(0.1, 0.05), Vec2::new(-0.12, 0.0), Vec2::ZERO] {
+    let far = [NeighbourState::cooperative(pose(0.8, 0.5, 1.0))];
+    for nominal in [Vec2::new(0.1, 0.05), Vec2::new(-0.12, 0.0), Vec2::zeros()] {
         let out = f.filter(&base_input(&far, nominal));
         assert_eq!(out.velocity, nominal);
         assert!(!out.intervened);
@@ -109,7 +109,7 @@ fn no_intervention_when_nothing_is_near() {
 fn head_on_neighbour_is_avoided_and_reported() {
     let mut f = SafetyFilter::new(SafetyConfig::default());
     let c = f.config().clone();
-    let n = [NeighbourState::cooperative(Pose2::new(
+    let n = [NeighbourState::cooperative(pose(
         0.22,
         0.0,
         std::f32::consts::PI,
@@ -125,7 +125,7 @@ fn head_on_neighbour_is_avoided_and_reported() {
     );
     assert!(out.velocity.x < c.max_speed);
     for (g, rhs) in constraints(&c, &input) {
-        assert!(g.dot(out.velocity) >= -rhs - 1e-5);
+        assert!(g.dot(&out.velocity) >= -rhs - 1e-5);
     }
     // The wheels keep the approved direction within the motor limits.
     let wheels = out.wheels(
@@ -141,18 +141,18 @@ fn degenerate_inputs_brake_with_a_reason() {
     let mut f = SafetyFilter::new(SafetyConfig::default());
     let go = Vec2::new(0.1, 0.0);
     // Bodies overlap.
-    let overlap = [NeighbourState::cooperative(Pose2::new(0.05, 0.0, 0.0))];
+    let overlap = [NeighbourState::cooperative(pose(0.05, 0.0, 0.0))];
     let out = f.filter(&base_input(&overlap, go));
     assert_eq!(
         out.status,
         FilterStatus::Braking(BrakeReason::Overlap(ConstraintId::Neighbour(0)))
     );
-    assert_eq!(out.velocity, Vec2::ZERO);
+    assert_eq!(out.velocity, Vec2::zeros());
     // Zero distance.
-    let same = [NeighbourState::cooperative(Pose2::new(0.0, 0.0, 0.0))];
+    let same = [NeighbourState::cooperative(pose(0.0, 0.0, 0.0))];
     assert!(f.filter(&base_input(&same, go)).is_braking());
     // NaN everywhere it can hide.
-    let nan_pose = [NeighbourState::cooperative(Pose2::new(f32::NAN, 0.0, 0.0))];
+    let nan_pose = [NeighbourState::cooperative(pose(f32::NAN, 0.0, 0.0))];
     assert_eq!(
         f.filter(&base_input(&nan_pose, go)).status,
         FilterStatus::Braking(BrakeReason::InvalidInput)
@@ -160,13 +160,13 @@ fn degenerate_inputs_brake_with_a_reason() {
     let out = f.filter(&base_input(&[], Vec2::new(f32::NAN, 0.0)));
     assert_eq!(out.status, FilterStatus::Braking(BrakeReason::InvalidInput));
     let mut own_nan = base_input(&[], go);
-    own_nan.pose.heading = f32::INFINITY;
+    own_nan.pose.rotation = hcswarm_core::UnitComplex::from_cos_sin_unchecked(f32::INFINITY, 0.0);
     assert!(f.filter(&own_nan).is_braking());
     // Inside the safety distance of two neighbours on opposite sides, without touching:
     // both constraints demand moving away from each, which no velocity can do.
     let squeezed = [
-        NeighbourState::cooperative(Pose2::new(0.11, 0.0, 0.0)),
-        NeighbourState::cooperative(Pose2::new(-0.09, 0.0, 0.0)),
+        NeighbourState::cooperative(pose(0.11, 0.0, 0.0)),
+        NeighbourState::cooperative(pose(-0.09, 0.0, 0.0)),
     ];
     let out = f.filter(&base_input(&squeezed, go));
     assert_eq!(
@@ -176,7 +176,7 @@ fn degenerate_inputs_brake_with_a_reason() {
     );
     // Inside an obstacle; against a wall.
     let obstacles = [Obstacle::Circle {
-        centre: Vec2::new(0.0, 0.05),
+        centre: Point::new(0.0, 0.05),
         radius: 0.1,
     }];
     let mut inside = base_input(&[], go);
@@ -186,7 +186,7 @@ fn degenerate_inputs_brake_with_a_reason() {
         FilterStatus::Braking(BrakeReason::Overlap(ConstraintId::Obstacle(0)))
     );
     let mut outside = base_input(&[], go);
-    outside.pose = Pose2::new(1.2, 0.0, 0.0);
+    outside.pose = pose(1.2, 0.0, 0.0);
     assert!(f.filter(&outside).is_braking());
 }
 
@@ -194,7 +194,7 @@ fn degenerate_inputs_brake_with_a_reason() {
 fn recovers_when_inside_the_margin_but_not_touching() {
     let mut f = SafetyFilter::new(SafetyConfig::default());
     // 0.12 m apart: inside the 0.154 m safety distance, bodies clear.
-    let n = [NeighbourState::cooperative(Pose2::new(0.12, 0.0, 0.0))];
+    let n = [NeighbourState::cooperative(pose(0.12, 0.0, 0.0))];
     let out = f.filter(&base_input(&n, Vec2::new(0.1, 0.0)));
     assert_eq!(out.status, FilterStatus::Solved);
     assert!(out.velocity.x < 0.0, "must back away: {:?}", out.velocity);
@@ -204,12 +204,12 @@ fn recovers_when_inside_the_margin_but_not_touching() {
 fn non_cooperative_neighbour_gets_the_whole_constraint() {
     let c = SafetyConfig::default();
     let mut f = SafetyFilter::new(c.clone());
-    let pose = Pose2::new(0.25, 0.0, std::f32::consts::PI);
-    let coop = [NeighbourState::cooperative(pose)];
+    let other_pose = pose(0.25, 0.0, std::f32::consts::PI);
+    let coop = [NeighbourState::cooperative(other_pose)];
     // Approaching at 0.12 m/s: the constraint on the relative velocity leaves us less room
     // than half of the barrier budget would.
     let other = [NeighbourState {
-        pose,
+        pose: other_pose,
         velocity: Some(Vec2::new(-0.12, 0.0)),
         cooperative: false,
     }];
@@ -224,8 +224,8 @@ fn non_cooperative_neighbour_gets_the_whole_constraint() {
 
 fn neighbour_strategy() -> impl Strategy<Value = NeighbourState> {
     (0.08f32..0.7, -3.2f32..3.2, -3.2f32..3.2).prop_map(|(r, angle, heading)| {
-        let p = Vec2::from_angle(angle) * r;
-        NeighbourState::cooperative(Pose2::new(p.x, p.y, heading))
+        let p = unit_vector(angle) * r;
+        NeighbourState::cooperative(pose(p.x, p.y, heading))
     })
 }
 
@@ -255,19 +255,19 @@ proptest! {
         let shift = Vec2::new(x, y);
         let neighbours: Vec<NeighbourState> = neighbours
             .into_iter()
-            .map(|mut n| { n.pose.position += shift; n })
+            .map(|mut n| { n.pose.translation.vector += shift; n })
             .collect();
         let obstacles = if with_obstacles {
             vec![
-                Obstacle::Circle { centre: shift + Vec2::new(0.3, 0.2), radius: 0.1 },
-                Obstacle::Box { centre: shift + Vec2::new(-0.3, 0.0), half_extents: Vec2::new(0.08, 0.15) },
+                Obstacle::Circle { centre: Point::from(shift + Vec2::new(0.3, 0.2)), radius: 0.1 },
+                Obstacle::Box { centre: Point::from(shift + Vec2::new(-0.3, 0.0)), half_extents: Vec2::new(0.08, 0.15) },
             ]
         } else {
             vec![]
         };
         let input = SafetyInput {
-            pose: Pose2::new(x, y, heading),
-            nominal: Vec2::from_angle(nominal_angle) * nominal_speed,
+            pose: pose(x, y, heading),
+            nominal: unit_vector(nominal_angle) * nominal_speed,
             neighbours: &neighbours,
             obstacles: &obstacles,
             arena: Some(Arena::square(1.0)),
@@ -276,7 +276,7 @@ proptest! {
         let cons = constraints(&c, &input);
         match &out.status {
             FilterStatus::Braking(reason) => {
-                prop_assert_eq!(out.velocity, Vec2::ZERO);
+                prop_assert_eq!(out.velocity, Vec2::zeros());
                 let legit = match reason {
                     BrakeReason::Overlap(_) => true,
                     BrakeReason::Infeasible => reference_solution(&cons, input.nominal, c.max_speed).is_none(),
@@ -287,7 +287,7 @@ proptest! {
             FilterStatus::Nominal | FilterStatus::Solved => {
                 prop_assert!(out.velocity.norm() <= c.max_speed * (1.0 + 1e-5));
                 for (g, rhs) in &cons {
-                    let slack = g.dot(out.velocity) + rhs;
+                    let slack = g.dot(&out.velocity) + rhs;
                     prop_assert!(slack >= -1e-5 * g.norm(), "constraint violated by {}", slack);
                 }
                 let exact = reference_solution(&cons, input.nominal, c.max_speed)

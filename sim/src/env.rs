@@ -31,9 +31,9 @@
 use crate::config::{TaskConfig, rewards};
 use crate::world::{Contacts, RobotBody, World};
 use hcswarm_core::{
-    GlobalRobot, NeighbourPercept, Obstacle, ObstaclePercept, Percept, Pose2, TargetPercept, Task,
-    TrackPercept, Twist, Vec2, WheelSpeeds, encode_global_state, encode_observation,
-    global_state_size, observation_size,
+    GlobalRobot, NeighbourPercept, Obstacle, ObstaclePercept, Percept, Point, Pose2, TargetPercept,
+    Task, TrackPercept, Twist, Vec2, WheelSpeeds, encode_global_state, encode_observation,
+    global_state_size, observation_size, pose,
 };
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -44,9 +44,9 @@ use std::f32::consts::PI;
 /// The prey of Predator-Prey.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize)]
 pub struct Prey {
-    pub position: Vec2,
+    pub position: Point,
     pub velocity: Vec2,
-    pub waypoint: Vec2,
+    pub waypoint: Point,
 }
 
 /// What one control step produced.
@@ -94,11 +94,11 @@ impl Env {
             let a = config.arena_half_extent_m;
             world.obstacles = vec![
                 Obstacle::Circle {
-                    centre: Vec2::new(-0.45 * a, 0.0),
+                    centre: Point::new(-0.45 * a, 0.0),
                     radius: 0.2 * a,
                 },
                 Obstacle::Box {
-                    centre: Vec2::new(0.45 * a, 0.0),
+                    centre: Point::new(0.45 * a, 0.0),
                     half_extents: Vec2::new(0.2 * a, 0.12 * a),
                 },
             ];
@@ -115,7 +115,7 @@ impl Env {
             wheels: vec![WheelSpeeds::STOP; n],
             percept: Percept::default(),
             globals: vec![GlobalRobot::default(); n],
-            velocities: vec![Vec2::ZERO; n],
+            velocities: vec![Vec2::zeros(); n],
             episode_collisions: 0,
             episode_return: 0.0,
         };
@@ -160,17 +160,17 @@ impl Env {
         let n = self.config.n_agents;
         let (lo, hi) = match self.config.task {
             Task::Navigation => (
-                Vec2::new(-0.8 * a, -0.95 * a),
-                Vec2::new(0.8 * a, -0.55 * a),
+                Point::new(-0.8 * a, -0.95 * a),
+                Point::new(0.8 * a, -0.55 * a),
             ),
-            _ => (Vec2::new(-0.9 * a, -0.9 * a), Vec2::new(0.9 * a, 0.9 * a)),
+            _ => (Point::new(-0.9 * a, -0.9 * a), Point::new(0.9 * a, 0.9 * a)),
         };
         let min_sep = 0.15_f32.min(0.9 * ((hi.x - lo.x) * (hi.y - lo.y) / n as f32).sqrt());
-        let mut placed: Vec<Vec2> = Vec::with_capacity(n);
+        let mut placed: Vec<Point> = Vec::with_capacity(n);
         for i in 0..n {
-            let mut p = Vec2::ZERO;
+            let mut p = Point::origin();
             for attempt in 0..1000 {
-                p = Vec2::new(
+                p = Point::new(
                     self.rng.random_range(lo.x..hi.x),
                     self.rng.random_range(lo.y..hi.y),
                 );
@@ -186,10 +186,7 @@ impl Env {
             placed.push(p);
             let heading = self.rng.random_range(-PI..PI);
             self.world.robots[i] = RobotBody {
-                pose: Pose2 {
-                    position: p,
-                    heading,
-                },
+                pose: pose(p.x, p.y, heading),
                 twist: Twist::default(),
             };
         }
@@ -197,7 +194,7 @@ impl Env {
         self.target = None;
         match self.config.task {
             Task::PredatorPrey => {
-                let mut p = Vec2::ZERO;
+                let mut p = Point::origin();
                 for _ in 0..1000 {
                     p = self.random_point(0.85 * a);
                     if placed.iter().all(|q| (*q - p).norm() >= 0.5 * a) {
@@ -207,13 +204,13 @@ impl Env {
                 let waypoint = self.random_point(0.85 * a);
                 self.prey = Some(Prey {
                     position: p,
-                    velocity: Vec2::ZERO,
+                    velocity: Vec2::zeros(),
                     waypoint,
                 });
             }
             Task::Navigation => {
                 self.target = Some(TargetPercept {
-                    centre: Vec2::new(0.0, 0.65 * a),
+                    centre: Point::new(0.0, 0.65 * a),
                     radius: self.config.target_radius_m(),
                 });
             }
@@ -225,8 +222,8 @@ impl Env {
         self.potential = self.compute_potential();
     }
 
-    fn random_point(&mut self, half: f32) -> Vec2 {
-        Vec2::new(
+    fn random_point(&mut self, half: f32) -> Point {
+        Point::new(
             self.rng.random_range(-half..half),
             self.rng.random_range(-half..half),
         )
@@ -292,16 +289,16 @@ impl Env {
             prey.waypoint = self.random_point(0.85 * a);
         }
         let mut dir = prey.waypoint - prey.position;
-        dir = dir * (1.0 / dir.norm().max(1e-6));
-        let mut flee = Vec2::ZERO;
+        dir /= dir.norm().max(1e-6);
+        let mut flee = Vec2::zeros();
         for r in &self.world.robots {
-            let d = prey.position - r.pose.position;
+            let d = prey.position - r.position();
             let d2 = d.norm_squared();
             if d2 < flee_r2 && d2 > 1e-12 {
                 flee += d * (1.0 / d2);
             }
         }
-        if flee != Vec2::ZERO {
+        if flee != Vec2::zeros() {
             // Flee, but slide along walls instead of pressing into them.
             let limit = a - margin;
             if prey.position.x > limit && flee.x > 0.0 || prey.position.x < -limit && flee.x < 0.0 {
@@ -318,7 +315,7 @@ impl Env {
         prey.velocity = dir * speed;
         let limit = a - body_radius;
         let next = prey.position + prey.velocity * dt;
-        prey.position = Vec2::new(next.x.clamp(-limit, limit), next.y.clamp(-limit, limit));
+        prey.position = Point::new(next.x.clamp(-limit, limit), next.y.clamp(-limit, limit));
         self.prey = Some(prey);
     }
 
@@ -329,7 +326,7 @@ impl Env {
                 let c = self.centroid();
                 robots
                     .iter()
-                    .map(|r| (r.pose.position - c).norm())
+                    .map(|r| (r.position() - c).norm())
                     .sum::<f32>()
                     / robots.len() as f32
             }
@@ -337,7 +334,7 @@ impl Env {
                 let t = self.target.expect("navigation has a target");
                 robots
                     .iter()
-                    .map(|r| ((r.pose.position - t.centre).norm() - t.radius).max(0.0))
+                    .map(|r| ((r.position() - t.centre).norm() - t.radius).max(0.0))
                     .sum::<f32>()
                     / robots.len() as f32
             }
@@ -345,10 +342,14 @@ impl Env {
         }
     }
 
-    fn centroid(&self) -> Vec2 {
-        let robots = &self.world.robots;
-        let sum = robots.iter().fold(Vec2::ZERO, |s, r| s + r.pose.position);
-        sum * (1.0 / robots.len() as f32)
+    fn centroid(&self) -> Point {
+        let sum: Vec2 = self
+            .world
+            .robots
+            .iter()
+            .map(|r| r.pose.translation.vector)
+            .sum();
+        Point::from(sum / self.world.robots.len() as f32)
     }
 
     fn prey_distance(&self) -> f32 {
@@ -356,7 +357,7 @@ impl Env {
         self.world
             .robots
             .iter()
-            .map(|r| (r.pose.position - prey.position).norm())
+            .map(|r| (r.position() - prey.position).norm())
             .fold(f32::INFINITY, f32::min)
     }
 
@@ -369,14 +370,14 @@ impl Env {
                 self.world
                     .robots
                     .iter()
-                    .all(|b| (b.pose.position - c).norm() <= r)
+                    .all(|b| (b.position() - c).norm() <= r)
             }
             Task::Navigation => {
                 let t = self.target.expect("navigation has a target");
                 self.world
                     .robots
                     .iter()
-                    .all(|b| (b.pose.position - t.centre).norm() <= t.radius)
+                    .all(|b| (b.position() - t.centre).norm() <= t.radius)
             }
             Task::PredatorPrey => self.prey_distance() <= self.config.capture_distance_m(),
         }
@@ -399,17 +400,17 @@ impl Env {
         out.twist = me.twist;
         let r2 = self.config.sensing_radius_m * self.config.sensing_radius_m;
         for (j, other) in self.world.robots.iter().enumerate() {
-            if j != agent && (other.pose.position - me.pose.position).norm_squared() <= r2 {
+            if j != agent && (other.position() - me.position()).norm_squared() <= r2 {
                 out.neighbours.push(NeighbourPercept {
                     pose: other.pose,
                     velocity: velocity(j),
                 });
             }
         }
-        out.arena_centre = Vec2::ZERO;
-        out.nearest_wall_point = self.world.nearest_wall_point(me.pose.position);
+        out.arena_centre = Point::origin();
+        out.nearest_wall_point = self.world.nearest_wall_point(me.position());
         if let Some(prey) = self.prey
-            && (prey.position - me.pose.position).norm_squared() <= r2
+            && (prey.position - me.position()).norm_squared() <= r2
         {
             out.prey = Some(TrackPercept {
                 position: prey.position,
@@ -419,7 +420,7 @@ impl Env {
         out.target = self.target;
         for o in &self.world.obstacles {
             out.obstacles.push(ObstaclePercept {
-                nearest_point: o.nearest_point(me.pose.position),
+                nearest_point: o.nearest_point(me.position()),
             });
         }
     }
@@ -476,7 +477,7 @@ impl Env {
         encode_global_state(
             self.config.task,
             &self.config.encoder(),
-            Vec2::ZERO,
+            Point::origin(),
             &self.globals,
             prey,
             time,
@@ -498,7 +499,7 @@ impl Env {
     }
 
     /// Places the prey by hand (Predator-Prey only).
-    pub fn set_prey(&mut self, position: Vec2) {
+    pub fn set_prey(&mut self, position: Point) {
         if let Some(p) = &mut self.prey {
             p.position = position;
             self.potential = self.compute_potential();
@@ -509,6 +510,7 @@ impl Env {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use hcswarm_core::centroid;
 
     fn env(task: Task, n: usize) -> Env {
         Env::new(TaskConfig::new(task, n), 7).unwrap()
@@ -518,15 +520,15 @@ mod tests {
     fn rendezvous_completion_on_hand_built_scenes() {
         let mut e = env(Task::Rendezvous, 3);
         e.set_robots(&[
-            Pose2::new(0.0, 0.0, 0.0),
-            Pose2::new(0.1, 0.0, 0.0),
-            Pose2::new(0.05, 0.1, 0.0),
+            pose(0.0, 0.0, 0.0),
+            pose(0.1, 0.0, 0.0),
+            pose(0.05, 0.1, 0.0),
         ]);
         assert!(e.completed());
         e.set_robots(&[
-            Pose2::new(0.0, 0.0, 0.0),
-            Pose2::new(0.1, 0.0, 0.0),
-            Pose2::new(0.6, 0.1, 0.0),
+            pose(0.0, 0.0, 0.0),
+            pose(0.1, 0.0, 0.0),
+            pose(0.6, 0.1, 0.0),
         ]);
         assert!(!e.completed());
         let out = e.step(&[[0.0, 0.0]; 3]);
@@ -537,13 +539,13 @@ mod tests {
     fn navigation_completes_only_with_everyone_inside() {
         let mut e = env(Task::Navigation, 3);
         let t = e.target().unwrap();
-        let inside = |dx: f32| Pose2::new(t.centre.x + dx, t.centre.y, 0.0);
+        let inside = |dx: f32| pose(t.centre.x + dx, t.centre.y, 0.0);
         e.set_robots(&[inside(-0.1), inside(0.0), inside(0.1)]);
         assert!(e.completed());
         let out = e.step(&[[0.0, 0.0]; 3]);
         assert!(out.terminated);
         assert!(out.reward > rewards::COMPLETION - 0.1);
-        e.set_robots(&[inside(-0.1), inside(0.0), Pose2::new(0.0, -0.8, 0.0)]);
+        e.set_robots(&[inside(-0.1), inside(0.0), pose(0.0, -0.8, 0.0)]);
         assert!(!e.completed());
     }
 
@@ -551,13 +553,13 @@ mod tests {
     fn predator_prey_capture() {
         let mut e = env(Task::PredatorPrey, 3);
         e.set_robots(&[
-            Pose2::new(0.0, 0.0, 0.0),
-            Pose2::new(-0.8, 0.8, 0.0),
-            Pose2::new(0.8, -0.8, 0.0),
+            pose(0.0, 0.0, 0.0),
+            pose(-0.8, 0.8, 0.0),
+            pose(0.8, -0.8, 0.0),
         ]);
-        e.set_prey(Vec2::new(0.07, 0.0));
+        e.set_prey(Point::new(0.07, 0.0));
         assert!(e.completed());
-        e.set_prey(Vec2::new(0.5, 0.0));
+        e.set_prey(Point::new(0.5, 0.0));
         assert!(!e.completed());
     }
 
@@ -566,15 +568,15 @@ mod tests {
         let mut e = env(Task::Rendezvous, 3);
         let mean_to_centroid = |e: &Env| {
             let r = &e.world().robots;
-            let c = r.iter().fold(Vec2::ZERO, |s, b| s + b.pose.position) * (1.0 / 3.0);
-            r.iter().map(|b| (b.pose.position - c).norm()).sum::<f32>() / 3.0
+            let c = centroid(&r.iter().map(|b| b.position()).collect::<Vec<_>>()).unwrap();
+            r.iter().map(|b| (b.position() - c).norm()).sum::<f32>() / 3.0
         };
         // Two robots facing each other 8 cm apart (centres) touch within one step; the
         // third stands far away.
         e.set_robots(&[
-            Pose2::new(-0.03, 0.5, 0.0),
-            Pose2::new(0.05, 0.5, PI),
-            Pose2::new(0.8, -0.8, 0.0),
+            pose(-0.03, 0.5, 0.0),
+            pose(0.05, 0.5, PI),
+            pose(0.8, -0.8, 0.0),
         ]);
         let before = mean_to_centroid(&e);
         let out = e.step(&[[1.0, 0.0], [1.0, 0.0], [0.0, 0.0]]);
@@ -590,7 +592,7 @@ mod tests {
             out.reward
         );
         let mut apart = env(Task::Rendezvous, 2);
-        apart.set_robots(&[Pose2::new(-0.5, 0.5, PI), Pose2::new(0.5, 0.5, 0.0)]);
+        apart.set_robots(&[pose(-0.5, 0.5, PI), pose(0.5, 0.5, 0.0)]);
         let calm = apart.step(&[[1.0, 0.0], [1.0, 0.0]]);
         assert_eq!(calm.contacts.robot_robot, 0);
     }
@@ -599,7 +601,7 @@ mod tests {
     fn obstacle_contacts_are_counted() {
         let mut e = env(Task::Navigation, 1);
         // Just below the circle obstacle, heading up into it.
-        e.set_robots(&[Pose2::new(-0.45, -0.25, PI / 2.0)]);
+        e.set_robots(&[pose(-0.45, -0.25, PI / 2.0)]);
         let mut hits = 0;
         for _ in 0..10 {
             hits += e.step(&[[1.0, 0.0]]).contacts.robot_obstacle;

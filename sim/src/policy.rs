@@ -4,7 +4,7 @@
 use crate::batch::EpisodeInfo;
 use crate::env::Env;
 use crate::render::Recording;
-use hcswarm_core::{Percept, Task, Vec2, observation_size};
+use hcswarm_core::{Percept, Point, PoseExt, Task, Vec2, observation_size, unit_vector};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
@@ -31,20 +31,19 @@ pub trait TeamPolicy {
 
 /// Action that drives the projected point with world velocity `u` (m/s).
 fn action_for(percept: &Percept, u: Vec2, top_speed: f32) -> [f32; 2] {
-    let body = percept.pose.world_to_body_vector(u) * (1.0 / top_speed);
-    let body = body.clamped_norm(1.0);
+    let body = (percept.pose.inverse_transform_vector(&u) / top_speed).cap_magnitude(1.0);
     [body.x, body.y]
 }
 
 /// Projected point of a robot.
-fn projected(percept: &Percept, l: f32) -> Vec2 {
-    percept.pose.position + percept.pose.forward() * l
+fn projected(percept: &Percept, l: f32) -> Point {
+    percept.pose.position() + percept.pose.forward() * l
 }
 
 /// Pushes away from neighbours closer than `radius`, stronger when closer.
 fn separation(percept: &Percept, radius: f32) -> Vec2 {
-    percept.neighbours.iter().fold(Vec2::ZERO, |acc, n| {
-        let d = percept.pose.position - n.pose.position;
+    percept.neighbours.iter().fold(Vec2::zeros(), |acc, n| {
+        let d = percept.pose.position() - n.pose.position();
         let dist = d.norm();
         if dist < radius && dist > 1e-6 {
             acc + d * ((radius - dist) / (radius * dist))
@@ -62,7 +61,7 @@ const SLOT_SPACING_M: f32 = 0.16;
 fn slot_offset(i: usize) -> Vec2 {
     const GOLDEN_ANGLE: f32 = 2.399_963;
     let radius = 0.62 * SLOT_SPACING_M * (i as f32 + 0.5).sqrt();
-    Vec2::from_angle(i as f32 * GOLDEN_ANGLE) * radius
+    unit_vector(i as f32 * GOLDEN_ANGLE) * radius
 }
 
 /// Scripted per-task controller, decentralised: each robot uses its own percept, its index
@@ -76,7 +75,7 @@ fn slot_offset(i: usize) -> Vec2 {
 ///   position, else patrol a circle around the arena centre.
 #[derive(Clone, Debug, Default)]
 pub struct HeuristicPolicy {
-    last_seen: Vec<Option<Vec2>>,
+    last_seen: Vec<Option<Point>>,
     step: u32,
 }
 
@@ -104,12 +103,14 @@ impl TeamPolicy for HeuristicPolicy {
             let half = (p.nearest_wall_point - p.arena_centre).norm().max(0.5);
             let goal = match input.task {
                 Task::Rendezvous => {
-                    let sum = p
+                    let sum: Vec2 = p
                         .neighbours
                         .iter()
-                        .fold(p.pose.position, |s, n| s + n.pose.position);
-                    let local = sum * (1.0 / (p.neighbours.len() + 1) as f32);
-                    (local + p.arena_centre) * 0.5 + slot_offset(i)
+                        .map(|n| n.pose.translation.vector)
+                        .sum::<Vec2>()
+                        + p.pose.translation.vector;
+                    let local = sum / (p.neighbours.len() + 1) as f32;
+                    Point::from((local + p.arena_centre.coords) * 0.5) + slot_offset(i)
                 }
                 Task::Navigation => {
                     let target = p.target.map_or(p.arena_centre, |t| t.centre);
@@ -133,20 +134,20 @@ impl TeamPolicy for HeuristicPolicy {
                         self.last_seen[i] = None;
                         let phase = std::f32::consts::TAU * i as f32 / n_agents as f32
                             + 0.02 * self.step as f32;
-                        p.arena_centre + Vec2::from_angle(phase) * (0.5 * half)
+                        p.arena_centre + unit_vector(phase) * (0.5 * half)
                     }
                 }
             };
             let mut u = (goal - me) * 2.0;
-            u = u.clamped_norm(vmax);
+            u = u.cap_magnitude(vmax);
             let mut push = separation(p, 0.11) * (0.6 * vmax);
             // Keep to the right of neighbours straight ahead: breaks the head-on symmetry
             // in which barrier-filtered robots can stall.
-            let heading = (u * (1.0 / u.norm().max(1e-6))).clamped_norm(1.0);
+            let heading = (u / u.norm().max(1e-6)).cap_magnitude(1.0);
             for n in &p.neighbours {
-                let d = n.pose.position - p.pose.position;
+                let d = n.pose.position() - p.pose.position();
                 let dist = d.norm();
-                if dist < 0.25 && d.dot(heading) > 0.7 * dist {
+                if dist < 0.25 && d.dot(&heading) > 0.7 * dist {
                     push += Vec2::new(heading.y, -heading.x) * (0.4 * vmax * (0.25 - dist) / 0.25);
                 }
             }
@@ -160,7 +161,7 @@ impl TeamPolicy for HeuristicPolicy {
                     }
                 }
             }
-            *a = action_for(p, (u + push).clamped_norm(vmax), vmax);
+            *a = action_for(p, (u + push).cap_magnitude(vmax), vmax);
         }
         self.step += 1;
     }

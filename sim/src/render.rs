@@ -3,7 +3,7 @@
 //! Everything returns bytes or strings; writing files is the caller's business.
 
 use crate::env::Env;
-use hcswarm_core::{Obstacle, Pose2, TargetPercept, Task, Vec2};
+use hcswarm_core::{Obstacle, Point, Pose2, PoseExt, TargetPercept, Task};
 use std::fmt::Write;
 use tiny_skia::{FillRule, Paint, PathBuilder, Pixmap, Stroke, Transform};
 
@@ -12,7 +12,7 @@ use tiny_skia::{FillRule, Paint, PathBuilder, Pixmap, Stroke, Transform};
 pub struct Frame {
     pub step: u32,
     pub robots: Vec<Pose2>,
-    pub prey: Option<Vec2>,
+    pub prey: Option<Point>,
     /// Collisions so far in the episode.
     pub collisions: u32,
 }
@@ -133,11 +133,17 @@ impl Recording {
         let r = self.body_radius;
         for (i, pose) in frame.robots.iter().enumerate() {
             let (cr, cg, cb) = colour(i);
-            let tip = pose.position + pose.forward() * r;
+            let tip = pose.position() + pose.forward() * r;
             let _ = write!(
                 out,
                 r##"<circle cx="{}" cy="{}" r="{}" fill="rgb({cr},{cg},{cb})" stroke="#222"/><line x1="{}" y1="{}" x2="{}" y2="{}" stroke="#fff"/>"##,
-                pose.position.x, pose.position.y, r, pose.position.x, pose.position.y, tip.x, tip.y
+                pose.position().x,
+                pose.position().y,
+                r,
+                pose.position().x,
+                pose.position().y,
+                tip.x,
+                tip.y
             );
         }
         if let Some(p) = frame.prey {
@@ -186,7 +192,7 @@ impl Recording {
                 r##"<polyline fill="none" stroke="rgb({cr},{cg},{cb})" points=""##
             );
             for f in &self.frames {
-                let p = f.robots[i].position;
+                let p = f.robots[i].position();
                 let _ = write!(out, "{},{} ", p.x, p.y);
             }
             out.push_str(r##""/>"##);
@@ -218,7 +224,7 @@ impl Recording {
             anti_alias: true,
             ..Paint::default()
         };
-        let fill_circle = |pixmap: &mut Pixmap, paint: &Paint, c: Vec2, r: f32| {
+        let fill_circle = |pixmap: &mut Pixmap, paint: &Paint, c: Point, r: f32| {
             if let Some(path) = PathBuilder::from_circle(c.x, c.y, r) {
                 pixmap.fill_path(&path, paint, FillRule::Winding, to_px, None);
             }
@@ -255,10 +261,10 @@ impl Recording {
         for (i, pose) in frame.robots.iter().enumerate() {
             let (r, g, b) = colour(i);
             paint.set_color_rgba8(r, g, b, 255);
-            fill_circle(&mut pixmap, &paint, pose.position, self.body_radius);
-            let tip = pose.position + pose.forward() * self.body_radius;
+            fill_circle(&mut pixmap, &paint, pose.position(), self.body_radius);
+            let tip = pose.position() + pose.forward() * self.body_radius;
             let mut pb = PathBuilder::new();
-            pb.move_to(pose.position.x, pose.position.y);
+            pb.move_to(pose.position().x, pose.position().y);
             pb.line_to(tip.x, tip.y);
             if let Some(path) = pb.finish() {
                 paint.set_color_rgba8(255, 255, 255, 255);

@@ -1,7 +1,9 @@
 //! The physical world of one environment: arena, static obstacles and differential-drive
 //! robots, integrated with sub-steps, with collisions detected, counted and resolved.
 
-use hcswarm_core::{Calibration, Obstacle, Pose2, Twist, Vec2, WheelSpeeds, wrap_angle};
+use hcswarm_core::{
+    Calibration, Obstacle, Point, Pose2, PoseExt, Twist, UnitComplex, Vec2, WheelSpeeds,
+};
 use serde::{Deserialize, Serialize};
 
 /// One simulated robot.
@@ -16,6 +18,11 @@ impl RobotBody {
     /// World-frame velocity of the axle centre.
     pub fn velocity(&self) -> Vec2 {
         self.pose.forward() * self.twist.v
+    }
+
+    /// Position of the axle centre.
+    pub fn position(&self) -> Point {
+        self.pose.position()
     }
 }
 
@@ -42,8 +49,8 @@ pub struct World {
     pair_flags: Vec<u64>,
     obstacle_flags: Vec<u64>,
     wall_flags: u64,
-    // Per robot: midpoint direction of the next sub-step and the turn per sub-step.
-    directions: Vec<(Vec2, Vec2)>,
+    // Per robot: midpoint heading of the next sub-step, the turn per sub-step, half of it.
+    directions: Vec<(UnitComplex<f32>, UnitComplex<f32>, UnitComplex<f32>)>,
 }
 
 fn set_bit(flags: &mut [u64], i: usize) {
@@ -70,7 +77,7 @@ impl World {
     }
 
     /// The arena boundary point closest to `p`.
-    pub fn nearest_wall_point(&self, p: Vec2) -> Vec2 {
+    pub fn nearest_wall_point(&self, p: Point) -> Point {
         let h = self.half_extent;
         let gaps = [h - p.x, p.x + h, h - p.y, p.y + h];
         let (side, _) = gaps
@@ -81,10 +88,10 @@ impl World {
                 |best, (i, &g)| if g < best.1 { (i, g) } else { best },
             );
         match side {
-            0 => Vec2::new(h, p.y),
-            1 => Vec2::new(-h, p.y),
-            2 => Vec2::new(p.x, h),
-            _ => Vec2::new(p.x, -h),
+            0 => Point::new(h, p.y),
+            1 => Point::new(-h, p.y),
+            2 => Point::new(p.x, h),
+            _ => Point::new(p.x, -h),
         }
     }
 
@@ -110,23 +117,26 @@ impl World {
         }
         let h = dt / substeps as f32;
         // Midpoint rule, exact for straight lines and second order on arcs. The twist is
-        // constant over the control period, so the midpoint direction of each sub-step is
-        // the previous one turned by `w h`: two sin_cos per robot instead of one per sub-step.
+        // constant over the control period, so the midpoint heading of each sub-step is the
+        // previous one turned by `w h`: two sin_cos per robot instead of one per sub-step.
         self.directions.clear();
         self.directions.extend(self.robots.iter().map(|r| {
-            let w = r.twist.w;
-            let (s, c) = (r.pose.heading + 0.5 * w * h).sin_cos();
-            let (ts, tc) = (w * h).sin_cos();
-            (Vec2::new(c, s), Vec2::new(tc, ts))
+            let turn = UnitComplex::new(r.twist.w * h);
+            let half = UnitComplex::new(0.5 * r.twist.w * h);
+            (r.pose.rotation * half, turn, half)
         }));
         for _ in 0..substeps {
-            for (robot, (dir, turn)) in self.robots.iter_mut().zip(self.directions.iter_mut()) {
-                let Twist { v, w } = robot.twist;
-                robot.pose.position += *dir * (v * h);
-                robot.pose.heading = wrap_angle(robot.pose.heading + w * h);
-                *dir = dir.rotated_by(turn.x, turn.y);
+            for (robot, (dir, turn, _)) in self.robots.iter_mut().zip(self.directions.iter_mut()) {
+                let v = robot.twist.v;
+                robot.pose.translation.vector += Vec2::new(dir.re, dir.im) * (v * h);
+                *dir = *turn * *dir;
             }
             self.resolve_contacts();
+        }
+        // Past the last sub-step's midpoint by half a turn: back by half a turn is the end.
+        for (robot, (dir, _, half)) in self.robots.iter_mut().zip(&self.directions) {
+            robot.pose.rotation = *dir / *half;
+            robot.pose.rotation.renormalize_fast();
         }
         Contacts {
             robot_robot: count_bits(&self.pair_flags),
@@ -143,7 +153,8 @@ impl World {
         let mut pair = 0;
         for i in 0..n {
             for j in i + 1..n {
-                let d = self.robots[j].pose.position - self.robots[i].pose.position;
+                let d =
+                    self.robots[j].pose.translation.vector - self.robots[i].pose.translation.vector;
                 let d2 = d.norm_squared();
                 if d2 < min_d * min_d {
                     set_bit(&mut self.pair_flags, pair);
@@ -154,22 +165,22 @@ impl World {
                         Vec2::new(1.0, 0.0)
                     };
                     let push = normal * (0.5 * (min_d - dist));
-                    self.robots[i].pose.position -= push;
-                    self.robots[j].pose.position += push;
+                    self.robots[i].pose.translation.vector -= push;
+                    self.robots[j].pose.translation.vector += push;
                 }
                 pair += 1;
             }
         }
         let n_obstacles = self.obstacles.len();
         for (i, robot) in self.robots.iter_mut().enumerate() {
-            let p = &mut robot.pose.position;
+            let mut p = robot.pose.position();
             for (k, o) in self.obstacles.iter().enumerate() {
-                if o.clear_of(*p, r) {
+                if o.clear_of(p, r) {
                     continue;
                 }
-                let q = o.nearest_point(*p);
-                let inside = o.contains(*p);
-                let d = *p - q;
+                let q = o.nearest_point(p);
+                let inside = o.contains(p);
+                let d = p - q;
                 let dist = d.norm();
                 if inside || dist < r {
                     set_bit(&mut self.obstacle_flags, i * n_obstacles + k);
@@ -180,7 +191,7 @@ impl World {
                     } else {
                         d * (1.0 / dist)
                     };
-                    *p = q + normal * r;
+                    p = q + normal * r;
                 }
             }
             let limit = self.half_extent - r;
@@ -191,6 +202,7 @@ impl World {
                 p.x = p.x.clamp(-limit, limit);
                 p.y = p.y.clamp(-limit, limit);
             }
+            robot.pose.translation.vector = p.coords;
         }
     }
 }
@@ -198,6 +210,7 @@ impl World {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use hcswarm_core::pose;
 
     fn world_with(poses: &[Pose2]) -> World {
         let mut w = World::new(1.0, Calibration::E_PUCK2);
@@ -213,7 +226,7 @@ mod tests {
 
     #[test]
     fn straight_drive_covers_v_times_t() {
-        let mut w = world_with(&[Pose2::new(0.0, 0.0, 0.0)]);
+        let mut w = world_with(&[pose(0.0, 0.0, 0.0)]);
         let wheels = [WheelSpeeds {
             left: 500.0,
             right: 500.0,
@@ -222,8 +235,8 @@ mod tests {
             w.step(&wheels, 0.1, 4);
         }
         let expected = 0.5 * Calibration::E_PUCK2.top_speed() * 1.0;
-        assert!((w.robots[0].pose.position.x - expected).abs() < 1e-4);
-        assert!(w.robots[0].pose.position.y.abs() < 1e-6);
+        assert!((w.robots[0].position().x - expected).abs() < 1e-4);
+        assert!(w.robots[0].position().y.abs() < 1e-6);
     }
 
     #[test]
@@ -235,22 +248,26 @@ mod tests {
         }];
         let t = c.wheels_to_twist(wheels[0]);
         let radius = t.v / t.w;
-        let mut w = world_with(&[Pose2::new(0.0, -radius, 0.0)]);
+        let mut w = world_with(&[pose(0.0, -radius, 0.0)]);
         // Centre of the arc is the origin; integrate 3 s.
         for _ in 0..30 {
             w.step(&wheels, 0.1, 4);
         }
-        let p = w.robots[0].pose.position;
-        assert!((p.norm() - radius).abs() < 1e-3, "{} vs {radius}", p.norm());
-        let expected_heading = wrap_angle(t.w * 3.0);
-        assert!((wrap_angle(w.robots[0].pose.heading - expected_heading)).abs() < 1e-3);
+        let p = w.robots[0].position();
+        assert!(
+            (p.coords.norm() - radius).abs() < 1e-3,
+            "{} vs {radius}",
+            p.coords.norm()
+        );
+        let expected = UnitComplex::new(t.w * 3.0);
+        assert!(w.robots[0].pose.rotation.angle_to(&expected).abs() < 1e-3);
     }
 
     #[test]
     fn head_on_robots_collide_once_per_step_and_separate() {
         let mut w = world_with(&[
-            Pose2::new(-0.045, 0.0, 0.0),
-            Pose2::new(0.045, 0.0, std::f32::consts::PI),
+            pose(-0.045, 0.0, 0.0),
+            pose(0.045, 0.0, std::f32::consts::PI),
         ]);
         let wheels = [WheelSpeeds {
             left: 1000.0,
@@ -258,18 +275,18 @@ mod tests {
         }; 2];
         let c = w.step(&wheels, 0.1, 4);
         assert_eq!(c.robot_robot, 1);
-        let d = (w.robots[0].pose.position - w.robots[1].pose.position).norm();
+        let d = (w.robots[0].position() - w.robots[1].position()).norm();
         assert!(d >= 2.0 * 0.037 - 1e-5, "overlap left: {d}");
         // Far apart: no contact.
-        let mut far = world_with(&[Pose2::new(-0.5, 0.0, 0.0), Pose2::new(0.5, 0.0, 0.0)]);
+        let mut far = world_with(&[pose(-0.5, 0.0, 0.0), pose(0.5, 0.0, 0.0)]);
         assert_eq!(far.step(&wheels, 0.1, 4).robot_robot, 0);
     }
 
     #[test]
     fn obstacles_and_walls_stop_robots() {
-        let mut w = world_with(&[Pose2::new(-0.3, 0.0, 0.0), Pose2::new(0.9, 0.5, 0.0)]);
+        let mut w = world_with(&[pose(-0.3, 0.0, 0.0), pose(0.9, 0.5, 0.0)]);
         w.obstacles.push(Obstacle::Circle {
-            centre: Vec2::new(0.0, 0.0),
+            centre: Point::new(0.0, 0.0),
             radius: 0.2,
         });
         let wheels = [WheelSpeeds {
@@ -284,24 +301,24 @@ mod tests {
             walls += c.robot_wall;
         }
         assert!(hits > 0 && walls > 0);
-        let p = w.robots[0].pose.position;
+        let p = w.robots[0].position();
         assert!(
-            p.norm() >= 0.2 + 0.037 - 1e-4,
+            p.coords.norm() >= 0.2 + 0.037 - 1e-4,
             "robot inside obstacle: {p:?}"
         );
-        assert!(w.robots[1].pose.position.x <= 1.0 - 0.037 + 1e-6);
+        assert!(w.robots[1].position().x <= 1.0 - 0.037 + 1e-6);
     }
 
     #[test]
     fn nearest_wall_point_picks_the_closest_side() {
         let w = World::new(1.0, Calibration::E_PUCK2);
         assert_eq!(
-            w.nearest_wall_point(Vec2::new(0.9, 0.2)),
-            Vec2::new(1.0, 0.2)
+            w.nearest_wall_point(Point::new(0.9, 0.2)),
+            Point::new(1.0, 0.2)
         );
         assert_eq!(
-            w.nearest_wall_point(Vec2::new(0.1, -0.7)),
-            Vec2::new(0.1, -1.0)
+            w.nearest_wall_point(Point::new(0.1, -0.7)),
+            Point::new(0.1, -1.0)
         );
     }
 }

@@ -1,7 +1,7 @@
 //! The safety filter on every robot of a simulated team with adversarial nominal controls:
 //! no collisions with the filter, collisions without it.
 
-use hcswarm_core::{Task, Vec2};
+use hcswarm_core::{Point, PoseExt, Task};
 use hcswarm_safety::{Arena, NeighbourState, SafetyConfig, SafetyFilter, SafetyInput};
 use hcswarm_sim::{Env, TaskConfig};
 
@@ -37,19 +37,19 @@ fn run(adversary: Adversary, filtered: bool) -> (u32, u32) {
             let robots = env.world().robots.clone();
             for (i, me) in robots.iter().enumerate() {
                 let goal = match adversary {
-                    Adversary::Centre => Vec2::ZERO,
-                    Adversary::Partner => robots[(i + n / 2) % n].pose.position,
+                    Adversary::Centre => Point::origin(),
+                    Adversary::Partner => robots[(i + n / 2) % n].pose.position(),
                 };
-                let to_goal = goal - me.pose.position;
+                let to_goal = goal - me.pose.position();
                 let nominal = to_goal * (top_speed / to_goal.norm().max(1e-6));
                 if !filtered {
-                    let body = me.pose.world_to_body_vector(nominal) * (1.0 / top_speed);
+                    let body = me.pose.inverse_transform_vector(&nominal) * (1.0 / top_speed);
                     actions[i] = [body.x, body.y];
                     continue;
                 }
                 neighbours.clear();
                 neighbours.extend(robots.iter().enumerate().filter_map(|(j, other)| {
-                    let near = (other.pose.position - me.pose.position).norm() <= sensing;
+                    let near = (other.pose.position() - me.pose.position()).norm() <= sensing;
                     (j != i && near).then(|| NeighbourState::cooperative(other.pose))
                 }));
                 let out = filters[i].filter(&SafetyInput {

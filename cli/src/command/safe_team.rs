@@ -67,7 +67,7 @@ impl TeamPolicy for SafeTeam {
             );
             let out = filter.filter(&SafetyInput {
                 pose: percept.pose,
-                nominal: percept.pose.body_to_world_vector(body),
+                nominal: percept.pose.transform_vector(&body),
                 neighbours: &self.neighbours,
                 obstacles: &self.obstacles,
                 arena: Some(self.arena),

@@ -28,7 +28,7 @@ fn actor_matches_reference_forward() {
     let spec = FixtureSpec::hcmarl("a", "1", Task::Navigation, 3);
     let (_, actors) = spec.networks();
     let mlp = &actors[0];
-    let obs_dim = 35;
+    let obs_dim = hcswarm_core::observation_size(Task::Navigation);
     let c = 8;
     let model = plan(&actor_onnx(obs_dim, Some(c), mlp));
     for batch in [1, 5, 64] {

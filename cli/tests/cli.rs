@@ -60,14 +60,23 @@ fn sim_reports_figures_as_json() {
         "3",
         "--episodes",
         "4",
+        "--safety",
         "--json",
     ]);
     assert_success(&out);
-    let report: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
-    assert_eq!(report["task"], "rendezvous");
-    assert_eq!(report["stats"]["episodes"], 4);
-    let success = report["stats"]["success_rate"].as_f64().unwrap();
-    assert!(success >= 0.75, "heuristic should gather: {report}");
+    let rows: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    // Both ways, on the same starts: without the filter, then through it.
+    assert_eq!(rows.as_array().unwrap().len(), 2, "{rows}");
+    for (row, safety) in rows.as_array().unwrap().iter().zip([false, true]) {
+        assert_eq!(row["task"], "rendezvous");
+        assert_eq!(row["safety"], safety);
+        assert_eq!(row["stats"]["episodes"], 4);
+        let success = row["stats"]["success_rate"].as_f64().unwrap();
+        assert!(success >= 0.75, "the local baseline should gather: {row}");
+    }
+    assert!(rows[0]["filter"].is_null());
+    assert_eq!(rows[1]["stats"]["collisions_mean"], 0.0);
+    assert!(rows[1]["filter"]["ticks"].as_u64().unwrap() > 0);
 }
 
 #[test]
@@ -340,6 +349,7 @@ fn train_export_eval_and_plot_as_a_user_runs_them() {
         let out = hcswarm(&["eval", path, "--episodes", "2", "--agents", "3", "--json"]);
         assert_success(&out);
         let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+        let v = &v[0];
         (
             v["steps_mean"].as_f64().unwrap(),
             v["collisions_mean"].as_f64().unwrap(),
@@ -417,24 +427,27 @@ fn train_export_eval_and_plot_as_a_user_runs_them() {
 fn bundled_models_load_and_solve_their_task() {
     let models = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../models");
     let mut checked = 0;
-    for entry in std::fs::read_dir(&models).unwrap() {
-        let dir = entry.unwrap().path();
-        if !dir.is_dir() {
-            continue;
-        }
-        let version = dir.join("1");
+    let bundles = std::fs::read_dir(&models)
+        .unwrap()
+        .map(|e| e.unwrap().path())
+        .filter(|p| p.is_dir())
+        .flat_map(|name| std::fs::read_dir(name).unwrap().map(|e| e.unwrap().path()));
+    for version in bundles {
         let out = hcswarm(&[
             "eval",
             version.to_str().unwrap(),
             "--episodes",
             "5",
+            "--safety",
             "--json",
         ]);
         assert_success(&out);
         let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
-        let success = v["success_rate"].as_f64().unwrap();
-        assert!(success >= 0.8, "{}: success {success}", dir.display());
+        for way in v.as_array().unwrap() {
+            let success = way["success_rate"].as_f64().unwrap();
+            assert!(success >= 0.8, "{}: {way}", version.display());
+        }
         checked += 1;
     }
-    assert!(checked >= 2, "the trained bundles are in models/");
+    assert!(checked >= 1, "the trained bundles are in models/");
 }

@@ -3,7 +3,9 @@
 //! - [`Point`], [`Vec2`], [`Pose2`]: nalgebra's planar types; [`Obstacle`].
 //! - [`Calibration`], [`WheelSpeeds`], [`Twist`]: E-puck2 differential-drive kinematics.
 //! - [`Percept`] and [`encode_observation`]: the one observation encoder, layout
-//!   [`OBSERVATION_LAYOUT_VERSION`], and [`encode_global_state`] for the critic.
+//!   [`OBSERVATION_LAYOUT_VERSION`], its inverse [`decode_observation`], and
+//!   [`encode_global_state`] for the critic.
+//! - [`finite_difference`] and [`VelocityEstimator`]: velocities from measured poses.
 //! - [`ObservationMsg`], [`ActionMsg`] and the other [`WireMessage`]s, and [`SwarmKeys`].
 //!
 //! ```
@@ -21,6 +23,7 @@ pub mod messages;
 pub mod observation;
 pub mod percept;
 pub mod task;
+pub mod velocity;
 
 pub use geometry::{
     Isometry2, Obstacle, Point, Point2, Pose2, PoseExt, UnitComplex, Vec2, Vector2, centroid,
@@ -38,8 +41,10 @@ pub use messages::{
 pub use observation::{
     COMMON_OBSERVATION_SIZE, EncoderConfig, GlobalRobot, K_NEIGHBOURS, K_OBSTACLES,
     NAVIGATION_OBSERVATION_SIZE, OBSERVATION_LAYOUT_VERSION, ObservationSizeMismatch,
-    PREDATOR_PREY_OBSERVATION_SIZE, RENDEZVOUS_OBSERVATION_SIZE, encode_global_state,
-    encode_observation, encode_observation_vec, global_state_size, observation_size,
+    ObservationView, PREDATOR_PREY_OBSERVATION_SIZE, RENDEZVOUS_OBSERVATION_SIZE, SeenTarget,
+    SeenTrack, decode_observation, encode_global_state, encode_observation, encode_observation_vec,
+    global_state_size, observation_size,
 };
 pub use percept::{NeighbourPercept, ObstaclePercept, Percept, TargetPercept, TrackPercept};
 pub use task::{Task, UnknownTask};
+pub use velocity::{Motion, VelocityEstimator, finite_difference};

@@ -1,48 +1,52 @@
-//! The one observation encoder: percept in, flat egocentric observation out.
+//! The one observation encoder: percept in, flat egocentric observation out; and its
+//! inverse for scripted policies and tests.
 //!
 //! Trainer, simulator node and robot runtime all call [`encode_observation`], so a policy
 //! sees the same numbers in training and on the floor. The layout is versioned by
 //! [`OBSERVATION_LAYOUT_VERSION`]; bundles record it and the policy server refuses a bundle
 //! whose version or size differs from the runtime's.
 //!
-//! # Layout version 1
+//! # Layout version 2
 //!
 //! Every vector is expressed in the robot's body frame (x forward, y left), so rotating and
-//! translating the whole world leaves the observation unchanged. `R` is the sensing radius,
-//! `A` the arena half-extent, `vmax` the top speed and `wmax` the top turning rate.
+//! translating the whole world leaves the observation unchanged, and nothing is absolute: no
+//! field says where the arena centre is, so a team cannot meet there by convention. `R` is
+//! the sensing radius, `A` the arena half-extent, `vmax` the top speed and `wmax` the top
+//! turning rate. Velocities are finite differences of measured poses
+//! ([`crate::velocity`]), as motion capture gives them, never commanded twists.
 //!
 //! | index | field |
 //! |---|---|
 //! | 0 | own forward speed `v / vmax` |
 //! | 1 | own turning rate `w / wmax` |
-//! | 2, 3 | arena centre, `(x, y) / A` |
-//! | 4, 5 | nearest wall point, `(x, y) / R`, norm clamped to 1 |
-//! | 6 + 5j .. 10 + 5j | neighbour slot j < [`K_NEIGHBOURS`], nearest first: `present, x / R, y / R, vx / vmax, vy / vmax` (velocity relative to own); all zero when absent or beyond `R` |
+//! | 2, 3, 4 | nearest wall point: `present, x / R, y / R`; all zero when the wall is beyond `R` |
+//! | 5 + 5j .. 9 + 5j | neighbour slot j < [`K_NEIGHBOURS`], nearest first: `present, x / R, y / R, vx / vmax, vy / vmax` (velocity relative to own); all zero when absent or beyond `R` |
 //!
 //! Then the task's fields, from index [`COMMON_OBSERVATION_SIZE`]:
 //!
-//! - Predator-Prey: `visible, x / R, y / R, vx / vmax, vy / vmax` of the prey (zero when not visible or beyond `R`).
+//! - Predator-Prey: `visible, x / R, y / R, vx / vmax, vy / vmax` of the prey (velocity
+//!   relative to own; zero when not visible or beyond `R`).
 //! - Rendezvous: nothing.
 //! - Navigation: target centre `(x, y) / A`; `inside` (1 when within the target radius);
 //!   then [`K_OBSTACLES`] obstacle slots, nearest first: `present, x / R, y / R` of the
 //!   obstacle's closest surface point (zero when beyond `R`).
 
-use crate::geometry::{Point, Pose2, PoseExt};
+use crate::geometry::{Pose2, PoseExt, Vec2};
 use crate::kinematics::Calibration;
 use crate::percept::Percept;
 use crate::task::Task;
 use serde::{Deserialize, Serialize};
 
 /// Version of the observation layout documented in this module.
-pub const OBSERVATION_LAYOUT_VERSION: u32 = 1;
+pub const OBSERVATION_LAYOUT_VERSION: u32 = 2;
 /// Neighbour slots in an observation.
-pub const K_NEIGHBOURS: usize = 4;
+pub const K_NEIGHBOURS: usize = 6;
 /// Obstacle slots in a Navigation observation.
 pub const K_OBSTACLES: usize = 2;
 /// Fields of one neighbour slot.
 pub const NEIGHBOUR_FIELDS: usize = 5;
 /// Size of the part every task shares.
-pub const COMMON_OBSERVATION_SIZE: usize = 6 + K_NEIGHBOURS * NEIGHBOUR_FIELDS;
+pub const COMMON_OBSERVATION_SIZE: usize = 5 + K_NEIGHBOURS * NEIGHBOUR_FIELDS;
 /// Observation size for Predator-Prey.
 pub const PREDATOR_PREY_OBSERVATION_SIZE: usize = COMMON_OBSERVATION_SIZE + 5;
 /// Observation size for Rendezvous.
@@ -62,7 +66,7 @@ pub const fn observation_size(task: Task) -> usize {
 /// Scales the encoder divides by; part of a task's parameters and of a bundle's manifest.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
 pub struct EncoderConfig {
-    /// Sensing radius in metres: neighbours, prey and obstacles farther away are masked.
+    /// Sensing radius in metres: neighbours, prey, walls and obstacles farther away are masked.
     pub sensing_radius_m: f32,
     /// Half the side of the square arena, in metres.
     pub arena_half_extent_m: f32,
@@ -116,20 +120,14 @@ pub fn encode_observation(
     let inv_a = 1.0 / config.arena_half_extent_m;
     let inv_v = 1.0 / config.top_speed;
     let r2 = config.sensing_radius_m * config.sensing_radius_m;
-    let own_velocity = percept.world_velocity();
+    let own_velocity = percept.velocity;
 
     out[0] = percept.twist.v * inv_v;
     out[1] = percept.twist.w / config.top_turn_rate;
-    let centre = frame.inverse_transform_point(&percept.arena_centre) * inv_a;
-    out[2] = centre.x;
-    out[3] = centre.y;
-    let wall = (frame
-        .inverse_transform_point(&percept.nearest_wall_point)
-        .coords
-        * inv_r)
-        .cap_magnitude(1.0);
-    out[4] = wall.x;
-    out[5] = wall.y;
+    if (percept.nearest_wall_point - here).norm_squared() <= r2 {
+        let wall = frame.inverse_transform_point(&percept.nearest_wall_point) * inv_r;
+        out[2..5].copy_from_slice(&[1.0, wall.x, wall.y]);
+    }
 
     let nearest: [Option<usize>; K_NEIGHBOURS] = nearest_in_range(
         percept
@@ -142,7 +140,7 @@ pub fn encode_observation(
         let n = &percept.neighbours[idx];
         let p = frame.inverse_transform_point(&n.pose.position()) * inv_r;
         let v = frame.inverse_transform_vector(&(n.velocity - own_velocity)) * inv_v;
-        let base = 6 + slot * NEIGHBOUR_FIELDS;
+        let base = 5 + slot * NEIGHBOUR_FIELDS;
         out[base..base + NEIGHBOUR_FIELDS].copy_from_slice(&[1.0, p.x, p.y, v.x, v.y]);
     }
 
@@ -191,6 +189,96 @@ pub fn encode_observation_vec(task: Task, config: &EncoderConfig, percept: &Perc
     out
 }
 
+/// Something a robot sees in its observation, in its body frame (x forward, y left).
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct SeenTrack {
+    /// Displacement from the robot's axle centre, metres.
+    pub position: Vec2,
+    /// Velocity relative to the robot's own, m/s.
+    pub velocity: Vec2,
+}
+
+/// The Navigation target as observed.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct SeenTarget {
+    /// Displacement of the target centre from the robot, metres.
+    pub centre: Vec2,
+    /// Whether the robot is inside the target region.
+    pub inside: bool,
+}
+
+/// An observation read back into named body-frame quantities: exactly what a learned actor
+/// sees, for scripted policies that must see no more (and for tests of the layout).
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct ObservationView {
+    /// Own forward speed, m/s.
+    pub forward_speed: f32,
+    /// Own turning rate, rad/s.
+    pub turn_rate: f32,
+    /// Nearest wall point within sensing range.
+    pub wall: Option<Vec2>,
+    /// Neighbours within sensing range, nearest first, at most [`K_NEIGHBOURS`].
+    pub neighbours: Vec<SeenTrack>,
+    /// The prey, when in sight (Predator-Prey).
+    pub prey: Option<SeenTrack>,
+    /// The target (Navigation).
+    pub target: Option<SeenTarget>,
+    /// Closest surface points of obstacles within range, nearest first (Navigation).
+    pub obstacles: Vec<Vec2>,
+}
+
+/// Reads an observation of `task` back into an [`ObservationView`]; the inverse of
+/// [`encode_observation`] for everything the layout keeps.
+pub fn decode_observation(
+    task: Task,
+    config: &EncoderConfig,
+    obs: &[f32],
+) -> Result<ObservationView, ObservationSizeMismatch> {
+    let expected = observation_size(task);
+    if obs.len() != expected {
+        return Err(ObservationSizeMismatch {
+            task,
+            expected,
+            got: obs.len(),
+        });
+    }
+    let r = config.sensing_radius_m;
+    let a = config.arena_half_extent_m;
+    let v = config.top_speed;
+    let track = |f: &[f32]| {
+        (f[0] > 0.5).then(|| SeenTrack {
+            position: Vec2::new(f[1], f[2]) * r,
+            velocity: Vec2::new(f[3], f[4]) * v,
+        })
+    };
+    let mut view = ObservationView {
+        forward_speed: obs[0] * v,
+        turn_rate: obs[1] * config.top_turn_rate,
+        wall: (obs[2] > 0.5).then(|| Vec2::new(obs[3], obs[4]) * r),
+        neighbours: obs[5..COMMON_OBSERVATION_SIZE]
+            .chunks_exact(NEIGHBOUR_FIELDS)
+            .map_while(track)
+            .collect(),
+        ..ObservationView::default()
+    };
+    let fields = &obs[COMMON_OBSERVATION_SIZE..];
+    match task {
+        Task::Rendezvous => {}
+        Task::PredatorPrey => view.prey = track(fields),
+        Task::Navigation => {
+            view.target = Some(SeenTarget {
+                centre: Vec2::new(fields[0], fields[1]) * a,
+                inside: fields[2] > 0.5,
+            });
+            view.obstacles = fields[3..]
+                .chunks_exact(3)
+                .map_while(|f| (f[0] > 0.5).then(|| Vec2::new(f[1], f[2]) * r))
+                .collect();
+        }
+    }
+    Ok(view)
+}
+
 /// Indices of the `K` smallest squared distances not above `r2`, nearest first
 /// (insertion into a short sorted list: K is tiny). NaN distances never qualify.
 fn nearest_in_range<const K: usize>(
@@ -222,12 +310,14 @@ pub struct GlobalRobot {
 /// Size of the centralised critic's global state for `n_agents` robots.
 ///
 /// Layout: per robot `x / A, y / A, cos(heading), sin(heading), v / vmax, w / wmax`
-/// (positions relative to the arena centre); for Predator-Prey the prey's
-/// `x / A, y / A, vx / vmax, vy / vmax`; last, the elapsed fraction of the episode limit.
+/// (world frame, origin at the arena centre, true twists); for Predator-Prey the prey's
+/// `x / A, y / A, vx / vmax, vy / vmax`; for Navigation the target centre `x / A, y / A`;
+/// last, the elapsed fraction of the episode limit.
 pub const fn global_state_size(task: Task, n_agents: usize) -> usize {
     let extra = match task {
         Task::PredatorPrey => 4,
-        Task::Rendezvous | Task::Navigation => 0,
+        Task::Navigation => 2,
+        Task::Rendezvous => 0,
     };
     6 * n_agents + extra + 1
 }
@@ -236,9 +326,9 @@ pub const fn global_state_size(task: Task, n_agents: usize) -> usize {
 pub fn encode_global_state(
     task: Task,
     config: &EncoderConfig,
-    arena_centre: Point,
     robots: &[GlobalRobot],
     prey: Option<crate::percept::TrackPercept>,
+    target: Option<crate::percept::TargetPercept>,
     time_fraction: f32,
     out: &mut [f32],
 ) -> Result<(), ObservationSizeMismatch> {
@@ -253,7 +343,7 @@ pub fn encode_global_state(
     let inv_a = 1.0 / config.arena_half_extent_m;
     let inv_v = 1.0 / config.top_speed;
     for (chunk, r) in out.chunks_exact_mut(6).zip(robots) {
-        let p = (r.pose.position() - arena_centre) * inv_a;
+        let p = r.pose.translation.vector * inv_a;
         let (c, s) = (r.pose.rotation.re, r.pose.rotation.im);
         chunk.copy_from_slice(&[
             p.x,
@@ -265,11 +355,18 @@ pub fn encode_global_state(
         ]);
     }
     let rest = &mut out[6 * robots.len()..];
-    if task == Task::PredatorPrey {
-        let prey = prey.unwrap_or_default();
-        let p = (prey.position - arena_centre) * inv_a;
-        let v = prey.velocity * inv_v;
-        rest[..4].copy_from_slice(&[p.x, p.y, v.x, v.y]);
+    match task {
+        Task::PredatorPrey => {
+            let prey = prey.unwrap_or_default();
+            let p = prey.position.coords * inv_a;
+            let v = prey.velocity * inv_v;
+            rest[..4].copy_from_slice(&[p.x, p.y, v.x, v.y]);
+        }
+        Task::Navigation => {
+            let t = target.unwrap_or_default().centre.coords * inv_a;
+            rest[..2].copy_from_slice(&[t.x, t.y]);
+        }
+        Task::Rendezvous => {}
     }
     *rest.last_mut().expect("layout ends with the time fraction") = time_fraction;
     Ok(())
@@ -278,7 +375,7 @@ pub fn encode_global_state(
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::geometry::{Isometry2, Vec2, pose};
+    use crate::geometry::{Isometry2, Point, Vec2, pose};
     use crate::kinematics::Twist;
     use crate::percept::{NeighbourPercept, ObstaclePercept, TargetPercept, TrackPercept};
 
@@ -302,8 +399,8 @@ mod tests {
                 neighbour(0.0, 0.2, 2.5, 0.03, -0.03),
                 neighbour(0.6, -0.6, 1.5, 0.0, 0.0),
             ],
-            arena_centre: Point::origin(),
-            nearest_wall_point: Point::new(0.2, -1.0),
+            velocity: Vec2::new(0.06, 0.05),
+            nearest_wall_point: Point::new(0.2, -0.7),
             prey: Some(TrackPercept {
                 position: Point::new(-0.2, 0.3),
                 velocity: Vec2::new(0.05, 0.0),
@@ -334,7 +431,7 @@ mod tests {
             n.pose = t * n.pose;
             n.velocity = t.transform_vector(&n.velocity);
         }
-        q.arena_centre = t.transform_point(&p.arena_centre);
+        q.velocity = t.transform_vector(&p.velocity);
         q.nearest_wall_point = t.transform_point(&p.nearest_wall_point);
         if let Some(prey) = &mut q.prey {
             prey.position = t.transform_point(&prey.position);
@@ -355,13 +452,13 @@ mod tests {
             let obs = encode_observation_vec(task, &config(), &scene());
             assert_eq!(obs.len(), observation_size(task));
         }
-        assert_eq!(RENDEZVOUS_OBSERVATION_SIZE, 26);
-        assert_eq!(PREDATOR_PREY_OBSERVATION_SIZE, 31);
-        assert_eq!(NAVIGATION_OBSERVATION_SIZE, 35);
+        assert_eq!(RENDEZVOUS_OBSERVATION_SIZE, 35);
+        assert_eq!(PREDATOR_PREY_OBSERVATION_SIZE, 40);
+        assert_eq!(NAVIGATION_OBSERVATION_SIZE, 44);
         let mut short = vec![0.0; 10];
         let err =
             encode_observation(Task::Navigation, &config(), &scene(), &mut short).unwrap_err();
-        assert_eq!(err.expected, 35);
+        assert_eq!(err.expected, 44);
     }
 
     #[test]
@@ -391,13 +488,18 @@ mod tests {
     #[test]
     fn neighbours_are_nearest_first_and_out_of_range_masked() {
         let obs = encode_observation_vec(Task::Rendezvous, &config(), &scene());
-        let slots: Vec<&[f32]> = obs[6..].chunks(NEIGHBOUR_FIELDS).collect();
+        let slots: Vec<&[f32]> = obs[5..COMMON_OBSERVATION_SIZE]
+            .chunks(NEIGHBOUR_FIELDS)
+            .collect();
         assert_eq!(slots.len(), K_NEIGHBOURS);
+        // Five of the six neighbours are in range: five slots filled, the last all zero.
+        assert!(slots[..5].iter().all(|s| s[0] == 1.0));
+        assert!(slots[5].iter().all(|&x| x == 0.0));
+        let slots = &slots[..5];
         let dists: Vec<f32> = slots
             .iter()
             .map(|s| (s[1] * s[1] + s[2] * s[2]).sqrt())
             .collect();
-        assert!(slots.iter().all(|s| s[0] == 1.0));
         assert!(dists.windows(2).all(|w| w[0] <= w[1]), "{dists:?}");
         assert!(dists.iter().all(|&d| d <= 1.0));
         // The nearest is the neighbour at (0.25, -0.05): 0.071 m away.
@@ -407,7 +509,7 @@ mod tests {
         let mut lonely = scene();
         lonely.neighbours.retain(|n| n.pose.position().x > 0.85);
         let obs = encode_observation_vec(Task::Rendezvous, &config(), &lonely);
-        assert!(obs[6..].iter().all(|&x| x == 0.0));
+        assert!(obs[5..].iter().all(|&x| x == 0.0));
     }
 
     #[test]
@@ -435,6 +537,68 @@ mod tests {
     }
 
     #[test]
+    fn walls_beyond_the_sensing_radius_are_masked() {
+        let base = scene();
+        let mut far = base.clone();
+        far.nearest_wall_point = Point::new(0.2, -1.0);
+        let obs = encode_observation_vec(Task::Rendezvous, &config(), &far);
+        assert_eq!(&obs[2..5], &[0.0, 0.0, 0.0]);
+        let obs = encode_observation_vec(Task::Rendezvous, &config(), &base);
+        assert_eq!(obs[2], 1.0);
+    }
+
+    #[test]
+    fn decoding_gives_back_the_egocentric_scene() {
+        let p = scene();
+        let frame = p.pose;
+        for task in Task::ALL {
+            let obs = encode_observation_vec(task, &config(), &p);
+            let view = decode_observation(task, &config(), &obs).unwrap();
+            let close = |a: Vec2, b: Vec2| (a - b).norm() < 1e-5;
+            assert!((view.forward_speed - p.twist.v).abs() < 1e-6);
+            assert!((view.turn_rate - p.twist.w).abs() < 1e-5);
+            let wall = frame.inverse_transform_point(&p.nearest_wall_point).coords;
+            assert!(close(view.wall.unwrap(), wall));
+            assert_eq!(view.neighbours.len(), 5, "the five in range");
+            let nearest = &p.neighbours[2];
+            let seen = view.neighbours[0];
+            assert!(close(
+                seen.position,
+                frame
+                    .inverse_transform_point(&nearest.pose.position())
+                    .coords
+            ));
+            assert!(close(
+                seen.velocity,
+                frame.inverse_transform_vector(&(nearest.velocity - p.velocity))
+            ));
+            match task {
+                Task::PredatorPrey => {
+                    let prey = view.prey.unwrap();
+                    let truth = p.prey.unwrap();
+                    assert!(close(
+                        prey.position,
+                        frame.inverse_transform_point(&truth.position).coords
+                    ));
+                }
+                Task::Navigation => {
+                    let target = view.target.unwrap();
+                    let truth = p.target.unwrap().centre;
+                    assert!(close(
+                        target.centre,
+                        frame.inverse_transform_point(&truth).coords
+                    ));
+                    assert!(!target.inside);
+                    assert_eq!(view.obstacles.len(), 2);
+                }
+                Task::Rendezvous => assert!(view.prey.is_none() && view.target.is_none()),
+            }
+        }
+        let err = decode_observation(Task::Rendezvous, &config(), &[0.0; 3]).unwrap_err();
+        assert_eq!(err.expected, RENDEZVOUS_OBSERVATION_SIZE);
+    }
+
+    #[test]
     fn global_state_layout() {
         let robots = [
             GlobalRobot {
@@ -450,8 +614,8 @@ mod tests {
         encode_global_state(
             Task::PredatorPrey,
             &config(),
-            Point::origin(),
             &robots,
+            None,
             None,
             0.25,
             &mut out,

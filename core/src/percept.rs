@@ -4,21 +4,21 @@
 //! from motion capture and the robot's sensors. The observation encoder turns a percept
 //! into the policy's egocentric input, so both paths feed the policy identically.
 
-use crate::geometry::{Point, Pose2, PoseExt, Vec2};
+use crate::geometry::{Point, Pose2, Vec2};
 use crate::kinematics::Twist;
 use serde::{Deserialize, Serialize};
 
 /// One robot's view of the world. All positions and velocities are in the world frame.
 #[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
 pub struct Percept {
-    /// Own pose (centre of the wheel axle).
+    /// Own pose (centre of the wheel axle), as measured.
     pub pose: Pose2,
-    /// Own body-frame velocity.
+    /// Own forward speed and turning rate, from pose differences ([`crate::velocity`]).
     pub twist: Twist,
+    /// Own world-frame velocity of the axle centre, from pose differences.
+    pub velocity: Vec2,
     /// Other robots of the team; the encoder keeps the nearest ones within sensing range.
     pub neighbours: Vec<NeighbourPercept>,
-    /// Centre of the arena.
-    pub arena_centre: Point,
     /// Closest point of the arena boundary.
     pub nearest_wall_point: Point,
     /// The prey (Predator-Prey only), when the robot has a fix on it.
@@ -29,7 +29,7 @@ pub struct Percept {
     pub obstacles: Vec<ObstaclePercept>,
     /// The eight IR proximity readings of a real E-puck2, when available.
     ///
-    /// Observation layout 1 does not read them; they travel for logging and later layouts.
+    /// Observation layout 2 does not read them; they travel for logging and later layouts.
     pub ir_proximity: Option<[f32; 8]>,
 }
 
@@ -38,7 +38,7 @@ pub struct Percept {
 pub struct NeighbourPercept {
     /// Its pose.
     pub pose: Pose2,
-    /// Its world-frame velocity (of the axle centre).
+    /// Its world-frame velocity (of the axle centre), from pose differences.
     pub velocity: Vec2,
 }
 
@@ -63,11 +63,6 @@ pub struct ObstaclePercept {
 }
 
 impl Percept {
-    /// Own world-frame velocity of the axle centre.
-    pub fn world_velocity(&self) -> Vec2 {
-        self.pose.forward() * self.twist.v
-    }
-
     /// Clears every list and option, keeping allocations for reuse.
     pub fn clear(&mut self) {
         self.neighbours.clear();

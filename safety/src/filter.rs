@@ -7,7 +7,8 @@ use clarabel::solver::{
     SupportedConeT,
 };
 use hcswarm_core::{
-    Calibration, DEFAULT_PROJECTION_DISTANCE_M, Obstacle, Point, Pose2, PoseExt, Vec2, is_finite,
+    Calibration, DEFAULT_PROJECTION_DISTANCE_M, Obstacle, Point, Pose2, PoseExt, UnitComplex, Vec2,
+    is_finite,
 };
 use serde::{Deserialize, Serialize};
 use std::collections::HashMap;
@@ -15,6 +16,7 @@ use std::time::Instant;
 
 /// Filter parameters. The defaults fit an E-puck2 at 10 Hz.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
 pub struct SafetyConfig {
     /// Robot body radius. By default 0.037 m.
     pub body_radius_m: f32,
@@ -27,14 +29,27 @@ pub struct SafetyConfig {
     pub barrier_gain: f32,
     /// Speed bound on the projected point. By default the E-puck2 top speed, 0.129 m/s.
     pub max_speed: f32,
+    /// Inside the safety distance, the filter demands escape along each violated barrier's
+    /// normal at `barrier_gain * |h|`, but never faster than this fraction of `max_speed`,
+    /// so the demand stays one the robot can deliver. By default 0.5.
+    pub max_escape_fraction: f32,
     /// Share of a pairwise constraint a cooperative neighbour leaves to this robot. By default 1/2.
     pub cooperative_share: f32,
     /// At most this many constraints enter the QP, most urgent first. By default 32.
     pub max_constraints: usize,
-    /// Interior-point iteration limit. By default 50.
+    /// Interior-point iteration limit: the only bound on the solver, so the same scene gives
+    /// the same answer however busy the machine is. By default 50.
     pub max_iterations: u32,
-    /// Solver time limit in seconds. By default 2 ms.
-    pub time_limit_s: f64,
+    /// Deadlock breaking: when a neighbour or an obstacle cuts the progress along the nominal
+    /// direction below this fraction of the nominal speed, the filter also tries the nominal
+    /// turned right by [`SafetyConfig::sidestep_angle_rad`] and keeps whichever answer moves
+    /// the robot more. 0 turns it off. By default 0.5.
+    pub stall_fraction: f32,
+    /// How far right the sidestep turns the nominal. By default 90 degrees.
+    pub sidestep_angle_rad: f32,
+    /// Nominal commands slower than this fraction of `max_speed` never sidestep (a robot
+    /// settling at its goal is not stalled). By default 0.2.
+    pub sidestep_min_speed_fraction: f32,
 }
 
 impl Default for SafetyConfig {
@@ -46,10 +61,13 @@ impl Default for SafetyConfig {
             margin_m: 0.02,
             barrier_gain: 4.0,
             max_speed: c.top_speed(),
+            max_escape_fraction: 0.5,
             cooperative_share: 0.5,
             max_constraints: 32,
             max_iterations: 50,
-            time_limit_s: 0.002,
+            stall_fraction: 0.5,
+            sidestep_angle_rad: std::f32::consts::FRAC_PI_2,
+            sidestep_min_speed_fraction: 0.5,
         }
     }
 }
@@ -61,9 +79,56 @@ impl SafetyConfig {
         2.0 * (self.body_radius_m + self.projection_distance_m) + self.margin_m
     }
 
+    /// Smallest distance kept between two robots' axle centres while their projected points
+    /// are inside the pair safety distance: two bodies and half the margin.
+    pub fn body_safety_distance(&self) -> f32 {
+        2.0 * self.body_radius_m + 0.5 * self.margin_m
+    }
+
     /// Smallest distance kept between the projected point and an obstacle or wall.
     pub fn object_safety_distance(&self) -> f32 {
         self.body_radius_m + self.projection_distance_m + 0.5 * self.margin_m
+    }
+
+    /// Checks that the numbers make a filter; the message names the field.
+    pub fn validate(&self) -> Result<(), String> {
+        let positive = [
+            ("body_radius_m", self.body_radius_m),
+            ("projection_distance_m", self.projection_distance_m),
+            ("barrier_gain", self.barrier_gain),
+            ("max_speed", self.max_speed),
+            ("max_escape_fraction", self.max_escape_fraction),
+            ("cooperative_share", self.cooperative_share),
+        ];
+        for (name, v) in positive {
+            if !(v.is_finite() && v > 0.0) {
+                return Err(format!("{name} must be a positive number, got {v}"));
+            }
+        }
+        let fractions = [
+            ("max_escape_fraction", self.max_escape_fraction),
+            ("cooperative_share", self.cooperative_share),
+            ("stall_fraction", self.stall_fraction),
+            (
+                "sidestep_min_speed_fraction",
+                self.sidestep_min_speed_fraction,
+            ),
+        ];
+        for (name, v) in fractions {
+            if !(0.0..=1.0).contains(&v) {
+                return Err(format!("{name} must be within [0, 1], got {v}"));
+            }
+        }
+        if !(self.margin_m.is_finite() && self.margin_m >= 0.0) {
+            return Err(format!("margin_m must be >= 0, got {}", self.margin_m));
+        }
+        if !self.sidestep_angle_rad.is_finite() {
+            return Err("sidestep_angle_rad must be finite".into());
+        }
+        if self.max_constraints == 0 || self.max_iterations == 0 {
+            return Err("max_constraints and max_iterations must be at least 1".into());
+        }
+        Ok(())
     }
 }
 
@@ -118,13 +183,22 @@ pub struct SafetyInput<'a> {
     pub arena: Option<Arena>,
 }
 
-/// A linear constraint `a . z >= -beta` on the normalised velocity `z = u / max_speed`,
-/// with `a` of unit norm.
+/// One constraint on the normalised velocity `z = u / max_speed`, with `a` of unit norm:
+/// `a . z >= -beta` while the barrier holds (`beta >= 0`), `a . z >= t * escape` once it
+/// is violated (`beta = 0`, `escape > 0`, `t` the QP's escape variable).
 #[derive(Clone, Copy, Debug)]
 struct Row {
     id: ConstraintId,
     a: [f64; 2],
     beta: f64,
+    escape: f64,
+}
+
+impl Row {
+    /// Slack of the row at `z` for escape level `t` (negative: violated).
+    fn slack(&self, z: [f64; 2], t: f64) -> f64 {
+        self.a[0] * z[0] + self.a[1] * z[1] + self.beta - t * self.escape
+    }
 }
 
 /// A robot's safety filter. Keeps one clarabel solver per QP size and updates its data in
@@ -141,6 +215,19 @@ pub struct SafetyFilter {
 const ACTIVE_TOLERANCE: f64 = 1e-5;
 /// Violation of a normalised constraint accepted from the solver.
 const FEASIBILITY_TOLERANCE: f64 = 1e-6;
+/// Weight of `(1 - t)^2` in the objective: large enough that the QP escapes whenever any
+/// admissible velocity does (the objective's other term changes by at most 10 across the
+/// disc), small enough to keep the problem well conditioned.
+const ESCAPE_WEIGHT: f64 = 1e4;
+/// Escape levels below this count as "no motion increases the violated barriers".
+const MIN_ESCAPE_LEVEL: f64 = 1e-3;
+
+/// The QP's answer before it becomes a [`SafetyOutput`].
+struct Solution {
+    z: [f64; 2],
+    escape_level: f64,
+    iterations: u32,
+}
 
 impl SafetyFilter {
     pub fn new(config: SafetyConfig) -> Self {
@@ -169,7 +256,6 @@ impl SafetyFilter {
             Err(reason) => brake(reason),
             Ok(()) => self.solve(input),
         };
-        out.intervened = out.velocity != input.nominal;
         out.solve_time = started.elapsed();
         out
     }
@@ -185,18 +271,29 @@ impl SafetyFilter {
         let centre = input.pose.position();
         let gamma = c.barrier_gain as f64;
         let s = c.max_speed as f64;
+        let max_escape = c.max_escape_fraction as f64;
+        // grad . u >= -rhs  ->  (grad / |grad|) . z >= -rhs / (|grad| s).
         let push = |rows: &mut Vec<Row>, id, grad: Vec2, rhs: f64| {
-            // grad . u >= -rhs  ->  (grad / |grad|) . z >= -rhs / (|grad| s)
             let g = ((grad.x as f64).powi(2) + (grad.y as f64).powi(2)).sqrt();
+            let a = [grad.x as f64 / g, grad.y as f64 / g];
             let beta = rhs / (g * s);
-            // Always satisfied inside the speed disc: leave it out.
-            if beta < 1.0 {
+            if beta < 0.0 {
+                // Violated: demand the escape the robot can deliver.
                 rows.push(Row {
                     id,
-                    a: [grad.x as f64 / g, grad.y as f64 / g],
+                    a,
+                    beta: 0.0,
+                    escape: (-beta).min(max_escape),
+                });
+            } else if beta < 1.0 {
+                rows.push(Row {
+                    id,
+                    a,
                     beta,
+                    escape: 0.0,
                 });
             }
+            // beta >= 1: satisfied everywhere inside the speed disc, left out.
         };
 
         let ds = c.pair_safety_distance() as f64;
@@ -205,27 +302,54 @@ impl SafetyFilter {
             if !n.pose.is_finite() || n.velocity.is_some_and(|v| !is_finite(&v)) {
                 return Err(BrakeReason::InvalidInput);
             }
-            if (n.pose.position() - centre).norm() < 2.0 * c.body_radius_m {
-                return Err(BrakeReason::Overlap(id));
+            let share = if n.cooperative {
+                c.cooperative_share as f64
+            } else {
+                1.0
+            };
+            // The projected points' barrier keeps the bodies apart only while it holds. Inside
+            // the pair distance a barrier on the axle centres keeps the bodies from touching
+            // while they separate, and once they are closer than two radii and half the
+            // margin (the projected points may have crossed) it alone separates them. The
+            // centre moves with `f (f . u)` (f the heading): this barrier is linear in u too.
+            let dc = centre - n.pose.position();
+            let dc2 = dc.norm_squared() as f64;
+            let reach = c.body_safety_distance() as f64;
+            if dc2 < ds * ds {
+                if dc2 < 1e-12 {
+                    return Err(BrakeReason::Overlap(id));
+                }
+                let f = input.pose.forward();
+                let along = f.dot(&dc);
+                if along.abs() > 1e-6 {
+                    let rhs = share * gamma * (dc2 - reach * reach);
+                    push(
+                        &mut self.rows,
+                        ConstraintId::Body(j),
+                        f * (2.0 * along),
+                        rhs,
+                    );
+                }
+                if dc2 < reach * reach {
+                    continue;
+                }
             }
             let q = n.pose.position() + n.pose.forward() * c.projection_distance_m;
             let d = p - q;
             let dist2 = d.norm_squared() as f64;
-            if dist2 < 1e-12 {
-                return Err(BrakeReason::Overlap(id));
-            }
-            let h = dist2 - ds * ds;
-            let mut rhs = if n.cooperative {
-                c.cooperative_share as f64 * gamma * h
+            // Coinciding projected points have no gradient: separate the bodies instead.
+            let grad = if dist2 > 1e-12 {
+                d * 2.0
             } else {
-                gamma * h
+                dc.normalize() * 1e-6
             };
+            let mut rhs = share * gamma * (dist2 - ds * ds);
             if !n.cooperative
                 && let Some(v) = n.velocity
             {
-                rhs -= 2.0 * d.dot(&v) as f64;
+                rhs -= grad.dot(&v) as f64;
             }
-            push(&mut self.rows, id, d * 2.0, rhs);
+            push(&mut self.rows, id, grad, rhs);
         }
 
         let dobj = c.object_safety_distance() as f64;
@@ -234,108 +358,152 @@ impl SafetyFilter {
             if !obstacle_finite(o) {
                 return Err(BrakeReason::InvalidInput);
             }
-            if o.signed_distance(centre) < c.body_radius_m - 1e-6 {
-                return Err(BrakeReason::Overlap(id));
+            match *o {
+                Obstacle::Circle { centre, radius } => {
+                    let d = p - centre;
+                    let dist2 = d.norm_squared() as f64;
+                    if dist2 < 1e-12 {
+                        return Err(BrakeReason::Overlap(id));
+                    }
+                    let reach = radius as f64 + dobj;
+                    push(&mut self.rows, id, d * 2.0, gamma * (dist2 - reach * reach));
+                }
+                Obstacle::Box { .. } => {
+                    // Linear barrier on the signed distance, defined inside the box too.
+                    let Some(normal) = o.outward_normal(p) else {
+                        return Err(BrakeReason::Overlap(id));
+                    };
+                    let h = o.signed_distance(p) as f64 - dobj;
+                    push(&mut self.rows, id, normal, gamma * h);
+                }
             }
-            let (q, inflate) = match *o {
-                Obstacle::Circle { centre, radius } => (centre, radius as f64),
-                Obstacle::Box { .. } => (o.nearest_point(p), 0.0),
-            };
-            let d = p - q;
-            let dist2 = d.norm_squared() as f64;
-            if dist2 < 1e-12 || o.contains(p) {
-                // The projected point is on or inside the box: no usable gradient.
-                return Err(BrakeReason::Overlap(id));
-            }
-            let reach = inflate + dobj;
-            let h = dist2 - reach * reach;
-            push(&mut self.rows, id, d * 2.0, gamma * h);
         }
 
         if let Some(arena) = input.arena {
             if !(is_finite(&arena.min.coords) && is_finite(&arena.max.coords)) {
                 return Err(BrakeReason::InvalidInput);
             }
-            let r = c.body_radius_m;
             let walls = [
-                (
-                    Wall::East,
-                    arena.max.x - centre.x,
-                    arena.max.x - p.x,
-                    Vec2::new(-1.0, 0.0),
-                ),
-                (
-                    Wall::West,
-                    centre.x - arena.min.x,
-                    p.x - arena.min.x,
-                    Vec2::new(1.0, 0.0),
-                ),
-                (
-                    Wall::North,
-                    arena.max.y - centre.y,
-                    arena.max.y - p.y,
-                    Vec2::new(0.0, -1.0),
-                ),
-                (
-                    Wall::South,
-                    centre.y - arena.min.y,
-                    p.y - arena.min.y,
-                    Vec2::new(0.0, 1.0),
-                ),
+                (Wall::East, arena.max.x - p.x, Vec2::new(-1.0, 0.0)),
+                (Wall::West, p.x - arena.min.x, Vec2::new(1.0, 0.0)),
+                (Wall::North, arena.max.y - p.y, Vec2::new(0.0, -1.0)),
+                (Wall::South, p.y - arena.min.y, Vec2::new(0.0, 1.0)),
             ];
-            for (wall, body_gap, point_gap, inward) in walls {
-                let id = ConstraintId::Wall(wall);
-                if body_gap < r - 1e-4 {
-                    return Err(BrakeReason::Overlap(id));
-                }
+            for (wall, point_gap, inward) in walls {
                 let h = point_gap as f64 - dobj;
-                push(&mut self.rows, id, inward, gamma * h);
+                push(&mut self.rows, ConstraintId::Wall(wall), inward, gamma * h);
             }
         }
 
-        // The most urgent constraints first, then cap the QP size.
+        // The most urgent constraints first (violated ones by demanded escape), then cap
+        // the QP size.
         if self.rows.len() > c.max_constraints {
-            self.rows.sort_by(|x, y| x.beta.total_cmp(&y.beta));
+            self.rows
+                .sort_by(|x, y| (x.beta - x.escape).total_cmp(&(y.beta - y.escape)));
             self.rows.truncate(c.max_constraints);
         }
         Ok(())
     }
 
     fn solve(&mut self, input: &SafetyInput<'_>) -> SafetyOutput {
-        let s = self.config.max_speed as f64;
-        let z_nom = [input.nominal.x as f64 / s, input.nominal.y as f64 / s];
-        let violated = |z: [f64; 2], tol: f64| {
-            self.rows
-                .iter()
-                .any(|r| r.a[0] * z[0] + r.a[1] * z[1] < -r.beta - tol)
-        };
-        if z_nom[0].hypot(z_nom[1]) <= 1.0 && !violated(z_nom, 0.0) {
+        let c = self.config.clone();
+        let s = c.max_speed as f64;
+        // A nominal command beyond the top speed is only scaled down, which is not an
+        // intervention.
+        let nominal = input.nominal.cap_magnitude(c.max_speed);
+        let z_nom = [nominal.x as f64 / s, nominal.y as f64 / s];
+        let violated = self.rows.iter().filter(|r| r.escape > 0.0).count();
+        if violated == 0 && self.rows.iter().all(|r| r.slack(z_nom, 0.0) >= 0.0) {
             return SafetyOutput {
-                velocity: input.nominal,
+                velocity: nominal,
                 intervened: false,
                 status: FilterStatus::Nominal,
                 active: Vec::new(),
                 constraints: self.rows.len(),
+                violated: 0,
+                escape_level: 1.0,
+                sidestep: false,
                 iterations: 0,
                 solve_time: Default::default(),
             };
         }
 
+        let mut best = match self.solve_qp(z_nom) {
+            Ok(sol) => sol,
+            Err(reason) => return brake(reason),
+        };
+        let mut sidestep = false;
+        let nominal_norm = (z_nom[0] * z_nom[0] + z_nom[1] * z_nom[1]).sqrt();
+        let progress = (best.z[0] * z_nom[0] + best.z[1] * z_nom[1]) / nominal_norm.max(1e-12);
+        let blocked_by_others = self.rows.iter().any(|r| {
+            !matches!(r.id, ConstraintId::Wall(_)) && r.slack(best.z, best.escape_level) < 1e-3
+        });
+        if c.stall_fraction > 0.0
+            && nominal_norm >= c.sidestep_min_speed_fraction as f64
+            && progress < c.stall_fraction as f64 * nominal_norm
+            && blocked_by_others
+        {
+            // Symmetric scenes stall: every robot turning the same way breaks the tie.
+            let turned = UnitComplex::new(-c.sidestep_angle_rad) * nominal;
+            let z_turned = [turned.x as f64 / s, turned.y as f64 / s];
+            if let Ok(alt) = self.solve_qp(z_turned) {
+                let speed = |z: [f64; 2]| z[0].hypot(z[1]);
+                if speed(alt.z) > speed(best.z) + 1e-6
+                    && alt.escape_level >= best.escape_level - 1e-6
+                {
+                    best = alt;
+                    sidestep = true;
+                }
+            }
+        }
+
+        let z = best.z;
+        let active: Vec<ConstraintId> = self
+            .rows
+            .iter()
+            .filter(|r| r.slack(z, best.escape_level) < ACTIVE_TOLERANCE)
+            .map(|r| r.id)
+            .chain((z[0].hypot(z[1]) > 1.0 - ACTIVE_TOLERANCE).then_some(ConstraintId::Speed))
+            .collect();
+        // Clip the last 1e-6 of a tolerance so callers see the bound exactly.
+        let velocity =
+            Vec2::new((z[0] * s) as f32, (z[1] * s) as f32).cap_magnitude(self.config.max_speed);
+        SafetyOutput {
+            intervened: velocity != nominal,
+            velocity,
+            status: FilterStatus::Solved,
+            active,
+            constraints: self.rows.len(),
+            violated,
+            escape_level: if violated > 0 {
+                best.escape_level as f32
+            } else {
+                1.0
+            },
+            sidestep,
+            iterations: best.iterations,
+            solve_time: Default::default(),
+        }
+    }
+
+    /// Solves `min |z - z_nom|^2 + W (1 - t)^2` over `z` in the unit disc and `t` in
+    /// [0, 1] subject to every row. Always feasible (`z = 0, t = 0`).
+    fn solve_qp(&mut self, z_nom: [f64; 2]) -> Result<Solution, BrakeReason> {
         let m = self.rows.len();
-        // A: m linear rows, then the speed cone's 3 rows, column-major, dense.
+        // A, column-major and dense: m rows, then t >= 0, t <= 1, then the speed cone's 3 rows.
         self.a_values.clear();
         for col in 0..2 {
             self.a_values.extend(self.rows.iter().map(|r| -r.a[col]));
-            self.a_values.extend(if col == 0 {
-                [0.0, -1.0, 0.0]
-            } else {
-                [0.0, 0.0, -1.0]
-            });
+            self.a_values.extend([0.0, 0.0, 0.0]);
+            self.a_values
+                .extend(if col == 0 { [-1.0, 0.0] } else { [0.0, -1.0] });
         }
+        self.a_values.extend(self.rows.iter().map(|r| r.escape));
+        self.a_values.extend([-1.0, 1.0, 0.0, 0.0, 0.0]);
         self.b_values.clear();
         self.b_values.extend(self.rows.iter().map(|r| r.beta));
-        self.b_values.extend([1.0, 0.0, 0.0]);
-        let q = [-2.0 * z_nom[0], -2.0 * z_nom[1]];
+        self.b_values.extend([0.0, 1.0, 1.0, 0.0, 0.0]);
+        let q = [-2.0 * z_nom[0], -2.0 * z_nom[1], -2.0 * ESCAPE_WEIGHT];
 
         let solver = match self.solvers.entry(m) {
             std::collections::hash_map::Entry::Occupied(e) => {
@@ -345,78 +513,71 @@ impl SafetyFilter {
                     .and_then(|_| solver.update_A(&self.a_values))
                     .and_then(|_| solver.update_b(&self.b_values));
                 if updated.is_err() {
-                    return brake(BrakeReason::SolverFailed("data update refused".into()));
+                    return Err(BrakeReason::SolverFailed("data update refused".into()));
                 }
                 solver
             }
             std::collections::hash_map::Entry::Vacant(v) => {
                 match new_solver(&self.config, m, &q, &self.a_values, &self.b_values) {
                     Some(solver) => v.insert(solver),
-                    None => return brake(BrakeReason::SolverFailed("setup failed".into())),
+                    None => return Err(BrakeReason::SolverFailed("setup failed".into())),
                 }
             }
         };
         solver.solve();
         let sol = &solver.solution;
-        let iterations = sol.iterations;
         match sol.status {
             SolverStatus::Solved | SolverStatus::AlmostSolved => {}
-            SolverStatus::PrimalInfeasible | SolverStatus::AlmostPrimalInfeasible => {
-                return brake(BrakeReason::Infeasible);
-            }
-            other => return brake(BrakeReason::SolverFailed(format!("{other:?}"))),
+            other => return Err(BrakeReason::SolverFailed(format!("{other:?}"))),
         }
-        let z = [sol.x[0], sol.x[1]];
-        if !(z[0].is_finite() && z[1].is_finite())
-            || violated(z, FEASIBILITY_TOLERANCE)
+        let (z, t) = ([sol.x[0], sol.x[1]], sol.x[2].clamp(0.0, 1.0));
+        let iterations = sol.iterations;
+        if !(z[0].is_finite() && z[1].is_finite() && sol.x[2].is_finite())
+            || self
+                .rows
+                .iter()
+                .any(|r| r.slack(z, t) < -FEASIBILITY_TOLERANCE)
             || z[0].hypot(z[1]) > 1.0 + FEASIBILITY_TOLERANCE
         {
-            return brake(BrakeReason::BadSolution);
+            return Err(BrakeReason::BadSolution);
         }
-        let mut active: Vec<ConstraintId> = self
-            .rows
-            .iter()
-            .filter(|r| r.a[0] * z[0] + r.a[1] * z[1] + r.beta < ACTIVE_TOLERANCE)
-            .map(|r| r.id)
-            .collect();
-        if z[0].hypot(z[1]) > 1.0 - ACTIVE_TOLERANCE {
-            active.push(ConstraintId::Speed);
-        }
-        // Clip the last 1e-6 of a tolerance so callers see the bound exactly.
-        let velocity =
-            Vec2::new((z[0] * s) as f32, (z[1] * s) as f32).cap_magnitude(self.config.max_speed);
-        SafetyOutput {
-            velocity,
-            intervened: true,
-            status: FilterStatus::Solved,
-            active,
-            constraints: m,
+        Ok(Solution {
+            z,
+            escape_level: if t < MIN_ESCAPE_LEVEL { 0.0 } else { t },
             iterations,
-            solve_time: Default::default(),
-        }
+        })
     }
 }
 
 fn new_solver(
     config: &SafetyConfig,
     m: usize,
-    q: &[f64; 2],
+    q: &[f64; 3],
     a_values: &[f64],
     b: &[f64],
 ) -> Option<DefaultSolver<f64>> {
-    let rows = m + 3;
-    let p = CscMatrix::new(2, 2, vec![0, 1, 2], vec![0, 1], vec![2.0, 2.0]);
-    let rowval: Vec<usize> = (0..2).flat_map(|_| 0..rows).collect();
-    let a = CscMatrix::new(rows, 2, vec![0, rows, 2 * rows], rowval, a_values.to_vec());
-    let mut cones: Vec<SupportedConeT<f64>> = Vec::with_capacity(2);
-    if m > 0 {
-        cones.push(NonnegativeConeT(m));
-    }
-    cones.push(SecondOrderConeT(3));
+    let rows = m + 5;
+    let p = CscMatrix::new(
+        3,
+        3,
+        vec![0, 1, 2, 3],
+        vec![0, 1, 2],
+        vec![2.0, 2.0, 2.0 * ESCAPE_WEIGHT],
+    );
+    let rowval: Vec<usize> = (0..3).flat_map(|_| 0..rows).collect();
+    let a = CscMatrix::new(
+        rows,
+        3,
+        vec![0, rows, 2 * rows, 3 * rows],
+        rowval,
+        a_values.to_vec(),
+    );
+    let cones: Vec<SupportedConeT<f64>> = vec![NonnegativeConeT(m + 2), SecondOrderConeT(3)];
     let settings = DefaultSettings {
         verbose: false,
         max_iter: config.max_iterations,
-        time_limit: config.time_limit_s,
+        // No wall-clock limit: the answer must not depend on machine load.
+        time_limit: f64::INFINITY,
         // Keep the problem's structure fixed so later ticks can update the data in place;
         // rows are already normalised, so equilibration buys nothing.
         presolve_enable: false,
@@ -434,6 +595,9 @@ fn brake(reason: BrakeReason) -> SafetyOutput {
         status: FilterStatus::Braking(reason),
         active: Vec::new(),
         constraints: 0,
+        violated: 0,
+        escape_level: 0.0,
+        sidestep: false,
         iterations: 0,
         solve_time: Default::default(),
     }

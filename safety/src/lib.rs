@@ -5,25 +5,42 @@
 //! (Wang, Ames and Egerstedt's barrier certificates, as on the Robotarium), and solves
 //!
 //! ```text
-//! minimise   ||u - u_nom||^2
+//! minimise   ||u - u_nom||^2 + W (1 - t)^2
 //! subject to 2 (p - q_j) . u >= -share * gamma * h_j      every neighbour j  (h_j = ||p - q_j||^2 - Ds^2)
-//!            2 (p - c_k) . u >= -gamma * h_k              every obstacle k   (h_k = ||p - c_k||^2 - Do^2)
+//!            grad h_k . u    >= -gamma * h_k              every obstacle k   (circles: squared distance; boxes: signed distance)
 //!            -n_w . u        >= -gamma * h_w              every arena wall w (h_w = distance to wall - Dw)
-//!            ||u|| <= max_speed
+//!            ||u|| <= max_speed,  0 <= t <= 1
 //! ```
+//!
+//! for every barrier that holds (`h >= 0`). A barrier already violated (inside the safety
+//! distance, after a push or a sensing error) instead demands escape along its normal at
+//! `t` times the rate `gamma |h|` asks for, capped at `max_escape_fraction * max_speed`: a
+//! rate the robot can deliver, so the QP is always feasible (`u = 0, t = 0`) and, with the
+//! large weight `W`, escapes as fast as the capped demand allows whenever any admissible
+//! velocity increases every violated barrier.
 //!
 //! Cooperative neighbours take half of each pairwise constraint (`share = 1/2`); a
 //! non-cooperative one (a person, another team's robot) leaves all of it to this robot,
 //! and its velocity, when known, is subtracted. Constraints that no admissible `u` can
 //! violate are left out of the QP, so far-away objects cost nothing.
 //!
-//! # Invariant
+//! Symmetric scenes (robots swapping places through one point) stall a decentralised
+//! filter; when a neighbour or obstacle cuts the robot's progress below half its nominal
+//! speed, the filter also solves for the nominal turned right and keeps the answer that
+//! moves the robot more. Every robot turning the same way turns a stand-off into a
+//! roundabout.
 //!
-//! [`SafetyFilter::filter`] never returns an unfiltered command: when the input is not
-//! finite, bodies already overlap, the QP is infeasible, or the solver fails or returns a
-//! non-finite or constraint-violating answer, the output is a braking command (zero
-//! velocity) with the reason in [`FilterStatus`]. Because every constraint admits `u = 0`
-//! while no body overlaps, scaling a safe velocity down (as wheel saturation does) keeps it safe.
+//! # Invariants
+//!
+//! - [`SafetyFilter::filter`] never returns an unfiltered command: when the input is not
+//!   finite, no separating direction exists, or the solver fails or returns a non-finite or
+//!   constraint-violating answer, the output is a braking command (zero velocity) with the
+//!   reason in [`FilterStatus`].
+//! - While every barrier holds, every constraint admits `u = 0`, so scaling a safe velocity
+//!   down (as wheel saturation does) keeps it safe; with violated barriers, scaling down
+//!   keeps the escape's direction and only slows it.
+//! - The solver stops on its iteration limit, never on a clock: the same scene gives the
+//!   same answer however loaded the machine is.
 //!
 //! ```
 //! use hcswarm_core::{Vec2, pose};

@@ -16,8 +16,10 @@ pub enum Wall {
 /// A constraint of the QP.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
 pub enum ConstraintId {
-    /// Neighbour at this index of [`crate::SafetyInput::neighbours`].
+    /// Neighbour at this index of [`crate::SafetyInput::neighbours`]: the projected points.
     Neighbour(usize),
+    /// The same neighbour's body: the axle centres, close only inside the pair distance.
+    Body(usize),
     /// Obstacle at this index of [`crate::SafetyInput::obstacles`].
     Obstacle(usize),
     Wall(Wall),
@@ -30,11 +32,11 @@ pub enum ConstraintId {
 pub enum BrakeReason {
     /// A pose, velocity or obstacle was NaN or infinite.
     InvalidInput,
-    /// This robot's body already overlaps a neighbour, an obstacle or a wall.
+    /// No separating direction exists: this robot stands exactly on a neighbour or on an
+    /// obstacle's centre.
     Overlap(ConstraintId),
-    /// No velocity satisfies every constraint.
-    Infeasible,
-    /// The solver stopped without a solution (its status, as clarabel names it).
+    /// The solver stopped without a solution (its status, as clarabel names it, or the
+    /// iteration limit).
     SolverFailed(String),
     /// The solver's answer was not finite or broke a constraint.
     BadSolution,
@@ -45,7 +47,8 @@ pub enum BrakeReason {
 pub enum FilterStatus {
     /// The nominal velocity satisfied every constraint; no QP was solved.
     Nominal,
-    /// The QP was solved; the velocity is its optimum.
+    /// The QP was solved; the velocity is its optimum (possibly a sidestep, see
+    /// [`SafetyOutput::sidestep`]).
     Solved,
     /// The filter commands a stop.
     Braking(BrakeReason),
@@ -56,13 +59,21 @@ pub enum FilterStatus {
 pub struct SafetyOutput {
     /// Safe world-frame velocity of the projected point, m/s.
     pub velocity: Vec2,
-    /// Whether `velocity` differs from the nominal one (braking counts).
+    /// Whether `velocity` differs from the nominal one scaled to the top speed (braking
+    /// counts; scaling a too-fast nominal down does not).
     pub intervened: bool,
     pub status: FilterStatus,
     /// Constraints that hold with equality at `velocity`.
     pub active: Vec<ConstraintId>,
     /// Constraints that entered the QP.
     pub constraints: usize,
+    /// Of those, barriers already violated (the robot is inside a safety distance).
+    pub violated: usize,
+    /// With violated barriers: the share of the demanded escape speed delivered along each,
+    /// in [0, 1] (0: nothing separates them, the robot holds still or slides along). 1 otherwise.
+    pub escape_level: f32,
+    /// Whether the deadlock rule turned the nominal right to get the robot moving.
+    pub sidestep: bool,
     /// Interior-point iterations (0 when no QP was solved).
     pub iterations: u32,
     /// Time spent in the filter call.

@@ -2,7 +2,9 @@
 
 use crate::config::TaskConfig;
 use crate::env::{Env, StepOutcome};
-use hcswarm_core::observation_size;
+use crate::safe::{FilterCounts, TeamFilter};
+use hcswarm_core::{Percept, observation_size};
+use hcswarm_safety::SafetyConfig;
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
@@ -35,6 +37,13 @@ type StepItem<'a> = (
     &'a mut Option<EpisodeInfo>,
 );
 
+/// One environment's share of the in-loop filtering: the environment, its team filter and
+/// percept scratch, its actions and the slot for the filtered ones.
+type FilterItem<'a> = (
+    ((&'a Env, &'a mut TeamFilter), &'a mut Vec<Percept>),
+    (&'a [f32], &'a mut [f32]),
+);
+
 /// Environments stepped at or above this batch size run on rayon's pool.
 const PARALLEL_MIN_BATCH: usize = 128;
 
@@ -56,6 +65,15 @@ pub struct BatchedEnv {
     final_state: Vec<f32>,
     outcomes: Vec<StepOutcome>,
     infos: Vec<Option<EpisodeInfo>>,
+    safety: Option<InLoopFilter>,
+}
+
+/// Each environment's team filter with its scratch, for training through the filter.
+struct InLoopFilter {
+    filters: Vec<TeamFilter>,
+    percepts: Vec<Vec<Percept>>,
+    /// `[B, N, 2]` filtered actions.
+    actions: Vec<f32>,
 }
 
 impl BatchedEnv {
@@ -81,10 +99,35 @@ impl BatchedEnv {
             final_state: vec![0.0; batch * state_dim],
             outcomes: vec![StepOutcome::default(); batch],
             infos: vec![None; batch],
+            safety: None,
             config,
         };
         this.observe_all();
         Ok(this)
+    }
+
+    /// Passes every action through each robot's own safety filter before it reaches the
+    /// wheels, as on the floor, so a policy trains as it will be deployed.
+    pub fn with_safety(mut self, config: SafetyConfig) -> Self {
+        let b = self.envs.len();
+        let n = self.config.n_agents;
+        self.safety = Some(InLoopFilter {
+            filters: (0..b).map(|_| TeamFilter::new(config.clone())).collect(),
+            percepts: vec![vec![Percept::default(); n]; b],
+            actions: vec![0.0; b * n * 2],
+        });
+        self
+    }
+
+    /// What the in-loop filters did so far (`None` without them).
+    pub fn filter_counts(&self) -> Option<FilterCounts> {
+        self.safety.as_ref().map(|s| {
+            let mut total = FilterCounts::default();
+            for f in &s.filters {
+                total.add(&f.counts);
+            }
+            total
+        })
     }
 
     fn observe_all(&mut self) {
@@ -162,6 +205,40 @@ impl BatchedEnv {
             .len()
             .div_ceil(2 * rayon::current_num_threads())
             .max(1);
+        let actions: &[f32] = match &mut self.safety {
+            None => actions,
+            Some(s) => {
+                let filter_one = |(((env, filter), percepts), (act, out)): FilterItem<'_>| {
+                    for (i, p) in percepts.iter_mut().enumerate() {
+                        env.percept_into(i, p);
+                    }
+                    out.copy_from_slice(act);
+                    let (pairs, _) = out.as_chunks_mut::<2>();
+                    filter.filter(env, percepts, pairs);
+                };
+                if parallel {
+                    self.envs
+                        .par_iter()
+                        .zip(s.filters.par_iter_mut())
+                        .zip(s.percepts.par_iter_mut())
+                        .zip(
+                            actions
+                                .par_chunks(n * 2)
+                                .zip(s.actions.par_chunks_mut(n * 2)),
+                        )
+                        .with_min_len(chunk)
+                        .for_each(filter_one);
+                } else {
+                    self.envs
+                        .iter()
+                        .zip(s.filters.iter_mut())
+                        .zip(s.percepts.iter_mut())
+                        .zip(actions.chunks(n * 2).zip(s.actions.chunks_mut(n * 2)))
+                        .for_each(filter_one);
+                }
+                &s.actions
+            }
+        };
         let step_one =
             |(((((((env, act), obs), state), fobs), fstate), outcome), info): StepItem<'_>| {
                 let (act, _) = act.as_chunks::<2>();
@@ -254,11 +331,12 @@ mod tests {
         // Sequential (small batch) and parallel paths agree for the shared environments.
         let small = rollout(42, 1);
         let big = rollout(42, 160);
-        let per_step_big = 160 * 5 * 31 + 160;
-        let per_step_small = 5 * 31 + 1;
+        let obs = 5 * observation_size(Task::PredatorPrey);
+        let per_step_big = 160 * obs + 160;
+        let per_step_small = obs + 1;
         for t in 0..60 {
-            let s = &small[t * per_step_small..t * per_step_small + 5 * 31];
-            let g = &big[t * per_step_big..t * per_step_big + 5 * 31];
+            let s = &small[t * per_step_small..t * per_step_small + obs];
+            let g = &big[t * per_step_big..t * per_step_big + obs];
             assert_eq!(s, g, "step {t}");
         }
     }
@@ -284,6 +362,38 @@ mod tests {
         // The final observation is the old episode's; the current one is a fresh start.
         assert_eq!(env.final_obs(), &before[..]);
         assert_ne!(env.obs(), &before[..]);
+    }
+
+    #[test]
+    fn the_filter_in_the_loop_changes_dangerous_actions_only() {
+        let config = TaskConfig::new(Task::Rendezvous, 5);
+        let safety = crate::safety_config(&config);
+        let mut plain = BatchedEnv::new(config.clone(), 4, 5).unwrap();
+        let mut safe = BatchedEnv::new(config, 4, 5).unwrap().with_safety(safety);
+        let (mut contacts_plain, mut contacts_safe) = (0, 0);
+        for _ in 0..300 {
+            // Everyone full speed ahead: robots meet walls and each other.
+            plain.step(&[1.0; 4 * 5 * 2]).unwrap();
+            safe.step(&[1.0; 4 * 5 * 2]).unwrap();
+            contacts_plain += plain
+                .outcomes()
+                .iter()
+                .map(|o| o.contacts.robot_robot)
+                .sum::<u32>();
+            contacts_safe += safe
+                .outcomes()
+                .iter()
+                .map(|o| o.contacts.robot_robot)
+                .sum::<u32>();
+        }
+        let counts = safe.filter_counts().unwrap();
+        assert_eq!(counts.ticks, 300 * 4 * 5);
+        assert!(counts.interventions > 0 && counts.interventions < counts.ticks);
+        assert!(plain.filter_counts().is_none());
+        assert_eq!(
+            contacts_safe, 0,
+            "{contacts_plain} contacts without the filter"
+        );
     }
 
     #[test]

@@ -1,39 +1,52 @@
 //! One environment: a [`World`] plus the task's state, rewards and completion rule.
 //!
-//! # Tasks (defaults in [`TaskConfig::new`])
+//! docs/tasks.md gives every choice below with its reason; [`TaskConfig::new`] the defaults.
 //!
-//! - **Rendezvous**: robots start anywhere in the arena (at least 0.15 m apart). Complete
-//!   when every robot is within [`TaskConfig::gather_radius_m`] of the team centroid.
-//! - **Navigation**: robots start in a band along the bottom wall (`y` in [-0.95, -0.55] m
-//!   of a 1 m half-extent, scaled with the arena); a circle (centre (-0.45, 0), radius 0.2)
-//!   and a box (centre (0.45, 0), half-extents 0.2 x 0.12) stand between them and the
-//!   target region (centre (0, 0.65), radius [`TaskConfig::target_radius_m`]). Complete
-//!   when every robot is inside the target region.
-//! - **Predator-Prey**: robots are predators; the prey starts at least 0.5 m from every
-//!   predator and heads for random waypoints at [`TaskConfig::prey_speed_fraction`] of
-//!   the top speed, turning away from predators closer than
-//!   [`TaskConfig::prey_flee_radius_m`]. Complete when a predator is within
-//!   [`TaskConfig::capture_distance_m`] of the prey.
+//! # Tasks
+//!
+//! - **Rendezvous**: the team starts as a connected chain spread over a random part of the
+//!   arena (each robot within sensing range of the one placed before it, none closer than
+//!   the filter's spacing), so no robot sees the whole team and the arena centre is no
+//!   meeting point. Complete when every robot is within [`TaskConfig::gather_radius_m`]
+//!   of the team centroid.
+//! - **Navigation**: the team starts clustered in a random stretch of a band along the
+//!   bottom wall; a circle and a box leave three single-file gaps (at the walls and between
+//!   them) on the way to a target region at a random place along the top. Complete when
+//!   every robot is inside the target region.
+//! - **Predator-Prey**: robots are predators; the prey starts away from them, wanders
+//!   between random waypoints, and flees predators within [`TaskConfig::prey_flee_radius_m`]
+//!   at [`TaskConfig::prey_speed_fraction`] of the top speed, holonomically and away from
+//!   walls and corners, so one predator alone rarely catches it. Complete when a predator
+//!   is within [`TaskConfig::capture_distance_m`] of the prey.
 //!
 //! # Rewards (shared by the team, per control step; constants in [`crate::rewards`])
 //!
 //! ```text
-//! r = PROGRESS * (D_prev - D) / A - STEP_COST
+//! r = k * Phi(s') - Phi(s) - STEP_COST
 //!     - ROBOT_COLLISION * robot_pairs_in_contact - OBSTACLE_COLLISION * obstacle_contacts
 //!     + COMPLETION * completed
+//! Phi(s) = -PROGRESS * D(s) / A,   Phi(terminal) = 0
 //! ```
 //!
-//! `A` is the arena half-extent and the potential `D` is: the mean distance to the team
-//! centroid (Rendezvous), the mean distance outside the target region (Navigation), the
-//! smallest predator-prey distance (Predator-Prey). Completion terminates the episode;
-//! reaching the episode limit truncates it (not terminal, for value bootstrapping).
+//! `k` is [`TaskConfig::progress_discount`] (1 by default; a trainer's gamma makes the term
+//! exactly potential-based shaping for that gamma), `A` the arena
+//! half-extent and `D`: the mean distance to the team centroid (Rendezvous), the mean length
+//! of the way into the target region, through the best gap from below the obstacles
+//! (Navigation), the mean predator-prey distance (Predator-Prey). Completion terminates the episode; the episode limit truncates it (not
+//! terminal, for value bootstrapping).
+//!
+//! # Observations
+//!
+//! Robots observe measured poses: the true ones, or with [`TaskConfig::observation_noise_m`]
+//! and [`TaskConfig::pose_latency_steps`] noisy and late ones. Velocities are finite
+//! differences of consecutive measured poses ([`hcswarm_core::finite_difference`]).
 
 use crate::config::{TaskConfig, rewards};
 use crate::world::{Contacts, RobotBody, World};
 use hcswarm_core::{
-    GlobalRobot, NeighbourPercept, Obstacle, ObstaclePercept, Percept, Point, Pose2, TargetPercept,
-    Task, TrackPercept, Twist, Vec2, WheelSpeeds, encode_global_state, encode_observation,
-    global_state_size, observation_size, pose,
+    GlobalRobot, NeighbourPercept, Obstacle, ObstaclePercept, Percept, Point, Pose2, PoseExt,
+    TargetPercept, Task, TrackPercept, Twist, UnitComplex, Vec2, WheelSpeeds, encode_global_state,
+    encode_observation, finite_difference, global_state_size, observation_size, pose, unit_vector,
 };
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -64,6 +77,23 @@ pub struct StepOutcome {
     pub episode_step: u32,
 }
 
+/// One gap of the Navigation layout: where a robot passes between two of the walls and
+/// obstacles.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Gap {
+    /// Midpoint of the gap's narrowest section.
+    pub centre: Point,
+    /// Width of the narrowest section.
+    pub width: f32,
+}
+
+/// What robots measure at one control step: poses of every robot and the prey's position.
+#[derive(Clone, Debug, Default, PartialEq)]
+struct Measurement {
+    robots: Vec<Pose2>,
+    prey: Option<Point>,
+}
+
 /// A single environment of one task.
 #[derive(Clone, Debug)]
 pub struct Env {
@@ -71,14 +101,18 @@ pub struct Env {
     world: World,
     prey: Option<Prey>,
     target: Option<TargetPercept>,
+    /// Draws the starts of each episode, and the seed of its `dynamics_rng`.
+    starts_rng: ChaCha8Rng,
+    /// Draws within an episode (noise, prey waypoints): whatever the policy does, the next
+    /// episode starts the same.
     rng: ChaCha8Rng,
     step: u32,
     potential: f32,
     wheels: Vec<WheelSpeeds>,
     percept: Percept,
     globals: Vec<GlobalRobot>,
-    /// World velocity of every robot, refreshed by `observe_into`.
-    velocities: Vec<Vec2>,
+    /// Measurements of the last `pose_latency_steps + 2` steps, a ring indexed by step.
+    measurements: Vec<Measurement>,
     /// Collisions (robot pairs + robot-obstacle contacts) in the current episode.
     episode_collisions: u32,
     episode_return: f32,
@@ -91,33 +125,25 @@ impl Env {
         let mut world = World::new(config.arena_half_extent_m, config.calibration);
         world.robots = vec![RobotBody::default(); config.n_agents];
         if config.task == Task::Navigation {
-            let a = config.arena_half_extent_m;
-            world.obstacles = vec![
-                Obstacle::Circle {
-                    centre: Point::new(-0.45 * a, 0.0),
-                    radius: 0.2 * a,
-                },
-                Obstacle::Box {
-                    centre: Point::new(0.45 * a, 0.0),
-                    half_extents: Vec2::new(0.2 * a, 0.12 * a),
-                },
-            ];
+            world.obstacles = navigation_obstacles(config.arena_half_extent_m).to_vec();
         }
         let n = config.n_agents;
+        let history = config.pose_latency_steps as usize + 2;
         let mut env = Self {
-            config,
             world,
             prey: None,
             target: None,
-            rng: ChaCha8Rng::seed_from_u64(seed),
+            starts_rng: ChaCha8Rng::seed_from_u64(seed),
+            rng: ChaCha8Rng::seed_from_u64(0),
             step: 0,
             potential: 0.0,
             wheels: vec![WheelSpeeds::STOP; n],
             percept: Percept::default(),
             globals: vec![GlobalRobot::default(); n],
-            velocities: vec![Vec2::zeros(); n],
+            measurements: vec![Measurement::default(); history],
             episode_collisions: 0,
             episode_return: 0.0,
+            config,
         };
         env.reset();
         Ok(env)
@@ -139,6 +165,14 @@ impl Env {
         self.target
     }
 
+    /// The gaps of the Navigation layout, west to east (empty for other tasks).
+    pub fn gaps(&self) -> Vec<Gap> {
+        match self.config.task {
+            Task::Navigation => navigation_gaps(self.config.arena_half_extent_m).to_vec(),
+            _ => Vec::new(),
+        }
+    }
+
     /// Control steps taken in the current episode.
     pub fn episode_step(&self) -> u32 {
         self.step
@@ -156,36 +190,40 @@ impl Env {
 
     /// Starts a new episode with fresh random starts drawn from this environment's stream.
     pub fn reset(&mut self) {
+        // Starts and in-episode draws come from separate streams, so episode k starts the
+        // same for every policy.
+        std::mem::swap(&mut self.rng, &mut self.starts_rng);
+        self.draw_episode();
+        let episode_seed = self.rng.random();
+        std::mem::swap(&mut self.rng, &mut self.starts_rng);
+        self.rng = ChaCha8Rng::seed_from_u64(episode_seed);
+        self.step = 0;
+        self.episode_collisions = 0;
+        self.episode_return = 0.0;
+        self.potential = self.compute_potential();
+        // The robots stand still before the first step: every slot holds the start.
+        self.measure();
+        let first = self.measurements[0].clone();
+        for m in &mut self.measurements[1..] {
+            m.clone_from(&first);
+        }
+    }
+
+    /// Draws the robots' starts, the prey and the target from `self.rng`.
+    fn draw_episode(&mut self) {
         let a = self.config.arena_half_extent_m;
-        let n = self.config.n_agents;
-        let (lo, hi) = match self.config.task {
-            Task::Navigation => (
-                Point::new(-0.8 * a, -0.95 * a),
-                Point::new(0.8 * a, -0.55 * a),
-            ),
-            _ => (Point::new(-0.9 * a, -0.9 * a), Point::new(0.9 * a, 0.9 * a)),
-        };
-        let min_sep = 0.15_f32.min(0.9 * ((hi.x - lo.x) * (hi.y - lo.y) / n as f32).sqrt());
-        let mut placed: Vec<Point> = Vec::with_capacity(n);
-        for i in 0..n {
-            let mut p = Point::origin();
-            for attempt in 0..1000 {
-                p = Point::new(
-                    self.rng.random_range(lo.x..hi.x),
-                    self.rng.random_range(lo.y..hi.y),
-                );
-                let sep = if attempt < 500 {
-                    min_sep
-                } else {
-                    2.2 * self.config.calibration.body_radius_m
-                };
-                if placed.iter().all(|q| (*q - p).norm() >= sep) {
-                    break;
-                }
+        let starts = match self.config.task {
+            Task::Rendezvous => self.chain_starts(),
+            Task::Navigation => self.band_starts(),
+            Task::PredatorPrey => {
+                let lo = Point::new(-a, -a);
+                let hi = Point::new(a, a);
+                self.scattered_starts(lo, hi)
             }
-            placed.push(p);
+        };
+        for (robot, p) in self.world.robots.iter_mut().zip(&starts) {
             let heading = self.rng.random_range(-PI..PI);
-            self.world.robots[i] = RobotBody {
+            *robot = RobotBody {
                 pose: pose(p.x, p.y, heading),
                 twist: Twist::default(),
             };
@@ -194,14 +232,18 @@ impl Env {
         self.target = None;
         match self.config.task {
             Task::PredatorPrey => {
+                let clearance = self.config.start_wall_clearance_m;
                 let mut p = Point::origin();
                 for _ in 0..1000 {
-                    p = self.random_point(0.85 * a);
-                    if placed.iter().all(|q| (*q - p).norm() >= 0.5 * a) {
+                    p = self.random_point(a - clearance);
+                    if starts
+                        .iter()
+                        .all(|q| (*q - p).norm() >= self.config.prey_start_distance_m)
+                    {
                         break;
                     }
                 }
-                let waypoint = self.random_point(0.85 * a);
+                let waypoint = self.random_point(a - clearance);
                 self.prey = Some(Prey {
                     position: p,
                     velocity: Vec2::zeros(),
@@ -209,17 +251,98 @@ impl Env {
                 });
             }
             Task::Navigation => {
+                let x = self.rng.random_range(-0.6 * a..0.6 * a);
                 self.target = Some(TargetPercept {
-                    centre: Point::new(0.0, 0.65 * a),
+                    centre: Point::new(x, 0.63 * a),
                     radius: self.config.target_radius_m(),
                 });
             }
             Task::Rendezvous => {}
         }
-        self.step = 0;
-        self.episode_collisions = 0;
-        self.episode_return = 0.0;
-        self.potential = self.compute_potential();
+    }
+
+    /// Whether a start point keeps the filter's clearances for any heading.
+    fn start_is_clear(&self, p: Point, placed: &[Point]) -> bool {
+        let c = &self.config;
+        let limit = c.arena_half_extent_m - c.start_wall_clearance_m;
+        p.x.abs() <= limit
+            && p.y.abs() <= limit
+            && self
+                .world
+                .obstacles
+                .iter()
+                .all(|o| o.signed_distance(p) >= c.start_wall_clearance_m)
+            && placed.iter().all(|q| (*q - p).norm() >= c.start_spacing_m)
+    }
+
+    /// Uniform starts in the box `lo..hi`, kept clear.
+    fn scattered_starts(&mut self, lo: Point, hi: Point) -> Vec<Point> {
+        let mut placed = Vec::with_capacity(self.config.n_agents);
+        for _ in 0..self.config.n_agents {
+            let mut p = lo;
+            for _ in 0..10_000 {
+                p = Point::new(
+                    self.rng.random_range(lo.x..hi.x),
+                    self.rng.random_range(lo.y..hi.y),
+                );
+                if self.start_is_clear(p, &placed) {
+                    break;
+                }
+            }
+            placed.push(p);
+        }
+        placed
+    }
+
+    /// Rendezvous: a chain that wanders over the arena, each robot 0.75-0.95 R from the robot
+    /// placed before it, so the sensing graph starts connected but sparse.
+    fn chain_starts(&mut self) -> Vec<Point> {
+        let a = self.config.arena_half_extent_m;
+        let clearance = self.config.start_wall_clearance_m;
+        let r = self.config.sensing_radius_m;
+        let n = self.config.n_agents;
+        'restart: loop {
+            let mut placed = vec![self.random_point(a - clearance)];
+            let mut direction = self.rng.random_range(-PI..PI);
+            while placed.len() < n {
+                let last = *placed.last().expect("chain starts with one robot");
+                let mut found = None;
+                for _ in 0..200 {
+                    let turn = self.rng.random_range(-0.6..0.6);
+                    // A dense head, then a sparse tail: the team's centroid is no meeting
+                    // point either.
+                    let step = if 2 * placed.len() < n {
+                        self.rng.random_range(0.4 * r..0.55 * r)
+                    } else {
+                        self.rng.random_range(0.8 * r..0.95 * r)
+                    };
+                    let p = last + unit_vector(direction + turn) * step;
+                    if self.start_is_clear(p, &placed) {
+                        direction += turn;
+                        found = Some(p);
+                        break;
+                    }
+                    // Boxed in (a wall ahead): try any direction.
+                    direction = self.rng.random_range(-PI..PI);
+                }
+                match found {
+                    Some(p) => placed.push(p),
+                    None => continue 'restart,
+                }
+            }
+            return placed;
+        }
+    }
+
+    /// Navigation: clustered in a random stretch of the bottom band.
+    fn band_starts(&mut self) -> Vec<Point> {
+        let a = self.config.arena_half_extent_m;
+        let n = self.config.n_agents as f32;
+        let width = (0.25 * a + 0.09 * a * n).min(1.8 * a);
+        let x0 = self
+            .rng
+            .random_range(-0.9 * a..(0.9 * a - width).max(-0.9 * a + 1e-3));
+        self.scattered_starts(Point::new(x0, -0.92 * a), Point::new(x0 + width, -0.55 * a))
     }
 
     fn random_point(&mut self, half: f32) -> Point {
@@ -254,11 +377,16 @@ impl Env {
             self.step_prey(dt);
         }
         self.step += 1;
+        self.measure();
         let completed = self.completed();
         let potential = self.compute_potential();
         let c = &self.config;
+        // Potential-based shaping, Phi = -PROGRESS * D / A, with Phi(terminal) = 0.
+        let phi = |d: f32| -rewards::PROGRESS * d / c.arena_half_extent_m;
+        let next_phi = if completed { 0.0 } else { phi(potential) };
         let collisions = contacts.robot_robot + contacts.robot_obstacle;
-        let mut reward = rewards::PROGRESS * (self.potential - potential) / c.arena_half_extent_m
+        let mut reward = c.progress_discount * next_phi
+            - phi(self.potential)
             - rewards::STEP_COST
             - rewards::ROBOT_COLLISION * contacts.robot_robot as f32
             - rewards::OBSTACLE_COLLISION * contacts.robot_obstacle as f32;
@@ -277,41 +405,87 @@ impl Env {
         }
     }
 
+    /// Records what robots measure at the current step: true poses, or noisy ones.
+    fn measure(&mut self) {
+        let slot = self.step as usize % self.measurements.len();
+        let mut m = std::mem::take(&mut self.measurements[slot]);
+        m.robots.clear();
+        m.robots.extend(self.world.robots.iter().map(|r| r.pose));
+        m.prey = self.prey.map(|p| p.position);
+        let (sigma, sigma_heading) = (
+            self.config.observation_noise_m,
+            self.config.observation_heading_noise_rad,
+        );
+        if sigma > 0.0 || sigma_heading > 0.0 {
+            let mut noise = || -> f32 { StandardNormal.sample(&mut self.rng) };
+            for p in &mut m.robots {
+                p.translation.vector += Vec2::new(noise(), noise()) * sigma;
+                p.rotation *= UnitComplex::new(noise() * sigma_heading);
+            }
+            if let Some(prey) = &mut m.prey {
+                *prey += Vec2::new(noise(), noise()) * sigma;
+            }
+        }
+        self.measurements[slot] = m;
+    }
+
+    /// The measurements robots act on now, and the one before it.
+    fn observed(&self) -> (&Measurement, &Measurement) {
+        let len = self.measurements.len();
+        let latest = self.step as usize + len - self.config.pose_latency_steps as usize;
+        (
+            &self.measurements[latest % len],
+            &self.measurements[(latest - 1) % len],
+        )
+    }
+
     fn step_prey(&mut self, dt: f32) {
         let c = &self.config;
         let a = c.arena_half_extent_m;
-        let speed = c.prey_speed_fraction * c.calibration.top_speed();
+        let top = c.calibration.top_speed();
         let flee_r2 = c.prey_flee_radius_m * c.prey_flee_radius_m;
         let body_radius = c.calibration.body_radius_m;
-        let margin = 0.08 * a;
+        let wall_reach = c.prey_wall_reach_m;
+        let waypoint_half = a - c.start_wall_clearance_m;
+        let (flee_speed, wander_speed) =
+            (c.prey_speed_fraction * top, c.prey_wander_fraction * top);
         let mut prey = self.prey.expect("called for Predator-Prey");
-        if (prey.waypoint - prey.position).norm() < 0.05 * a {
-            prey.waypoint = self.random_point(0.85 * a);
-        }
-        let mut dir = prey.waypoint - prey.position;
-        dir /= dir.norm().max(1e-6);
-        let mut flee = Vec2::zeros();
-        for r in &self.world.robots {
-            let d = prey.position - r.position();
-            let d2 = d.norm_squared();
-            if d2 < flee_r2 && d2 > 1e-12 {
-                flee += d * (1.0 / d2);
+        let threatened = self.world.robots.iter().any(|r| {
+            let d2 = (prey.position - r.position()).norm_squared();
+            d2 < flee_r2
+        });
+        let (dir, speed) = if threatened {
+            // Of 16 headings, the one that keeps the nearest predator farthest a second
+            // ahead (predators extrapolated at their velocity), away from walls and corners.
+            let lookahead = 1.0;
+            let limit = a - body_radius;
+            let score = |d: Vec2| {
+                let q = prey.position + d * (flee_speed * lookahead);
+                let q = Point::new(q.x.clamp(-limit, limit), q.y.clamp(-limit, limit));
+                let nearest = self
+                    .world
+                    .robots
+                    .iter()
+                    .map(|r| (q - (r.position() + r.velocity() * lookahead)).norm())
+                    .fold(f32::INFINITY, f32::min);
+                let cornered: f32 = [a - q.x, q.x + a, a - q.y, q.y + a]
+                    .iter()
+                    .map(|gap| (wall_reach - gap).max(0.0))
+                    .sum();
+                nearest - cornered
+            };
+            let best = (0..16)
+                .map(|k| unit_vector(k as f32 * std::f32::consts::TAU / 16.0))
+                .max_by(|x, y| score(*x).total_cmp(&score(*y)))
+                .expect("sixteen headings");
+            (best, flee_speed)
+        } else {
+            if (prey.waypoint - prey.position).norm() < 0.05 * a {
+                prey.waypoint = self.random_point(waypoint_half);
             }
-        }
-        if flee != Vec2::zeros() {
-            // Flee, but slide along walls instead of pressing into them.
-            let limit = a - margin;
-            if prey.position.x > limit && flee.x > 0.0 || prey.position.x < -limit && flee.x < 0.0 {
-                flee.x = 0.0;
-            }
-            if prey.position.y > limit && flee.y > 0.0 || prey.position.y < -limit && flee.y < 0.0 {
-                flee.y = 0.0;
-            }
-            let n = flee.norm();
-            if n > 1e-9 {
-                dir = flee * (1.0 / n);
-            }
-        }
+            let to = prey.waypoint - prey.position;
+            (to / to.norm().max(1e-6), wander_speed)
+        };
         prey.velocity = dir * speed;
         let limit = a - body_radius;
         let next = prey.position + prey.velocity * dt;
@@ -321,28 +495,27 @@ impl Env {
 
     fn compute_potential(&self) -> f32 {
         let robots = &self.world.robots;
+        let mean =
+            |f: &dyn Fn(&RobotBody) -> f32| robots.iter().map(f).sum::<f32>() / robots.len() as f32;
         match self.config.task {
             Task::Rendezvous => {
                 let c = self.centroid();
-                robots
-                    .iter()
-                    .map(|r| (r.position() - c).norm())
-                    .sum::<f32>()
-                    / robots.len() as f32
+                mean(&|r| (r.position() - c).norm())
             }
             Task::Navigation => {
                 let t = self.target.expect("navigation has a target");
-                robots
-                    .iter()
-                    .map(|r| ((r.position() - t.centre).norm() - t.radius).max(0.0))
-                    .sum::<f32>()
-                    / robots.len() as f32
+                let gaps = navigation_gaps(self.config.arena_half_extent_m);
+                mean(&|r| (path_length(r.position(), t.centre, &gaps) - t.radius).max(0.0))
             }
-            Task::PredatorPrey => self.prey_distance(),
+            Task::PredatorPrey => {
+                let prey = self.prey.expect("predator-prey has a prey").position;
+                mean(&|r| (r.position() - prey).norm())
+            }
         }
     }
 
-    fn centroid(&self) -> Point {
+    /// The team's centroid.
+    pub fn centroid(&self) -> Point {
         let sum: Vec2 = self
             .world
             .robots
@@ -383,44 +556,38 @@ impl Env {
         }
     }
 
-    /// Fills `out` with robot `agent`'s percept, reusing its allocations.
+    /// Fills `out` with robot `agent`'s percept from the measured poses, reusing its
+    /// allocations.
     pub fn percept_into(&self, agent: usize, out: &mut Percept) {
-        self.percept_with_velocities(agent, out, |j| self.world.robots[j].velocity());
-    }
-
-    fn percept_with_velocities(
-        &self,
-        agent: usize,
-        out: &mut Percept,
-        velocity: impl Fn(usize) -> Vec2,
-    ) {
+        let (now, before) = self.observed();
+        let dt = self.config.control_period_s;
         out.clear();
-        let me = &self.world.robots[agent];
-        out.pose = me.pose;
-        out.twist = me.twist;
+        let me = now.robots[agent];
+        let here = me.position();
+        out.pose = me;
+        out.twist = finite_difference(&before.robots[agent], &me, dt).twist;
         let r2 = self.config.sensing_radius_m * self.config.sensing_radius_m;
-        for (j, other) in self.world.robots.iter().enumerate() {
-            if j != agent && (other.position() - me.position()).norm_squared() <= r2 {
+        for (j, (other, previous)) in now.robots.iter().zip(&before.robots).enumerate() {
+            if j != agent && (other.position() - here).norm_squared() <= r2 {
                 out.neighbours.push(NeighbourPercept {
-                    pose: other.pose,
-                    velocity: velocity(j),
+                    pose: *other,
+                    velocity: finite_difference(previous, other, dt).velocity,
                 });
             }
         }
-        out.arena_centre = Point::origin();
-        out.nearest_wall_point = self.world.nearest_wall_point(me.position());
-        if let Some(prey) = self.prey
-            && (prey.position - me.position()).norm_squared() <= r2
+        out.nearest_wall_point = self.world.nearest_wall_point(here);
+        if let (Some(prey), Some(previous)) = (now.prey, before.prey)
+            && (prey - here).norm_squared() <= r2
         {
             out.prey = Some(TrackPercept {
-                position: prey.position,
-                velocity: prey.velocity,
+                position: prey,
+                velocity: (prey - previous) / dt,
             });
         }
         out.target = self.target;
         for o in &self.world.obstacles {
             out.obstacles.push(ObstaclePercept {
-                nearest_point: o.nearest_point(me.position()),
+                nearest_point: o.nearest_point(here),
             });
         }
     }
@@ -443,17 +610,12 @@ impl Env {
         );
         let encoder = self.config.encoder();
         let mut percept = std::mem::take(&mut self.percept);
-        let mut velocities = std::mem::take(&mut self.velocities);
-        for (v, r) in velocities.iter_mut().zip(&self.world.robots) {
-            *v = r.velocity();
-        }
         for (agent, chunk) in out.chunks_exact_mut(dim).enumerate() {
-            self.percept_with_velocities(agent, &mut percept, |j| velocities[j]);
+            self.percept_into(agent, &mut percept);
             encode_observation(task, &encoder, &percept, chunk)
                 .expect("chunk sized from the layout");
         }
         self.percept = percept;
-        self.velocities = velocities;
     }
 
     /// Size of one global state for this environment.
@@ -461,7 +623,7 @@ impl Env {
         global_state_size(self.config.task, self.config.n_agents)
     }
 
-    /// Writes the centralised critic's global state into `out`.
+    /// Writes the centralised critic's global state (true poses and twists) into `out`.
     pub fn global_state_into(&mut self, out: &mut [f32]) {
         for (g, r) in self.globals.iter_mut().zip(&self.world.robots) {
             *g = GlobalRobot {
@@ -477,16 +639,17 @@ impl Env {
         encode_global_state(
             self.config.task,
             &self.config.encoder(),
-            Point::origin(),
             &self.globals,
             prey,
+            self.target,
             time,
             out,
         )
         .expect("buffer sized from the layout");
     }
 
-    /// Places robots by hand (for tests and scripted scenes); the potential restarts.
+    /// Places robots by hand (for tests and scripted scenes); they stand still and the
+    /// potential restarts.
     pub fn set_robots(&mut self, poses: &[Pose2]) {
         assert_eq!(poses.len(), self.config.n_agents);
         for (r, &pose) in self.world.robots.iter_mut().zip(poses) {
@@ -495,16 +658,91 @@ impl Env {
                 twist: Twist::default(),
             };
         }
-        self.potential = self.compute_potential();
+        self.restart_measurements();
     }
 
     /// Places the prey by hand (Predator-Prey only).
     pub fn set_prey(&mut self, position: Point) {
         if let Some(p) = &mut self.prey {
             p.position = position;
+            self.restart_measurements();
+        }
+    }
+
+    /// Moves the Navigation target by hand.
+    pub fn set_target(&mut self, centre: Point) {
+        if let Some(t) = &mut self.target {
+            t.centre = centre;
             self.potential = self.compute_potential();
         }
     }
+
+    fn restart_measurements(&mut self) {
+        self.potential = self.compute_potential();
+        for slot in 0..self.measurements.len() {
+            let m = &mut self.measurements[slot];
+            m.robots.clear();
+            m.robots.extend(self.world.robots.iter().map(|r| r.pose));
+            m.prey = self.prey.map(|p| p.position);
+        }
+    }
+}
+
+/// Length of the way from `p` to `target` in the Navigation layout: straight from above
+/// the obstacles' line, through the best gap from below it. The progress potential uses it,
+/// so moving round an obstacle towards a gap is progress.
+fn path_length(p: Point, target: Point, gaps: &[Gap]) -> f32 {
+    if p.y >= 0.0 {
+        return (target - p).norm();
+    }
+    gaps.iter()
+        .map(|g| (g.centre - p).norm() + (target - g.centre).norm())
+        .fold(f32::INFINITY, f32::min)
+}
+
+/// Navigation's obstacles for an arena of half-extent `a`: a circle and a box that leave
+/// three gaps of `0.24 a` (0.36 m in the default 3 m arena).
+pub fn navigation_obstacles(a: f32) -> [Obstacle; 2] {
+    let gap = NAVIGATION_GAP * a;
+    let radius = 0.3 * a;
+    let circle_x = -a + gap + radius;
+    let box_left = circle_x + radius + gap;
+    let box_right = a - gap;
+    [
+        Obstacle::Circle {
+            centre: Point::new(circle_x, 0.0),
+            radius,
+        },
+        Obstacle::Box {
+            centre: Point::new(0.5 * (box_left + box_right), 0.0),
+            half_extents: Vec2::new(0.5 * (box_right - box_left), 0.15 * a),
+        },
+    ]
+}
+
+/// Width of each Navigation gap, as a fraction of the arena half-extent.
+const NAVIGATION_GAP: f32 = 0.24;
+
+/// Navigation's three gaps for an arena of half-extent `a`, west to east.
+pub fn navigation_gaps(a: f32) -> [Gap; 3] {
+    let gap = NAVIGATION_GAP * a;
+    let radius = 0.3 * a;
+    let circle_x = -a + gap + radius;
+    let width = gap;
+    [
+        Gap {
+            centre: Point::new(-a + 0.5 * gap, 0.0),
+            width,
+        },
+        Gap {
+            centre: Point::new(circle_x + radius + 0.5 * gap, 0.0),
+            width,
+        },
+        Gap {
+            centre: Point::new(a - 0.5 * gap, 0.0),
+            width,
+        },
+    ]
 }
 
 #[cfg(test)]
@@ -545,7 +783,7 @@ mod tests {
         let out = e.step(&[[0.0, 0.0]; 3]);
         assert!(out.terminated);
         assert!(out.reward > rewards::COMPLETION - 0.1);
-        e.set_robots(&[inside(-0.1), inside(0.0), pose(0.0, -0.8, 0.0)]);
+        e.set_robots(&[inside(-0.1), inside(0.0), pose(0.0, -1.2, 0.0)]);
         assert!(!e.completed());
     }
 
@@ -564,7 +802,7 @@ mod tests {
     }
 
     #[test]
-    fn collisions_are_counted_and_penalised() {
+    fn reward_is_potential_based_shaping_plus_costs() {
         let mut e = env(Task::Rendezvous, 3);
         let mean_to_centroid = |e: &Env| {
             let r = &e.world().robots;
@@ -578,12 +816,16 @@ mod tests {
             pose(0.05, 0.5, PI),
             pose(0.8, -0.8, 0.0),
         ]);
+        let a = e.config().arena_half_extent_m;
+        let gamma = e.config().progress_discount;
         let before = mean_to_centroid(&e);
         let out = e.step(&[[1.0, 0.0], [1.0, 0.0], [0.0, 0.0]]);
         assert_eq!(out.contacts.robot_robot, 1);
         assert_eq!(e.episode_collisions(), 1);
-        // Reward = progress on the mean distance to the centroid - step cost - one collision.
-        let expected = rewards::PROGRESS * (before - mean_to_centroid(&e))
+        // gamma Phi(s') - Phi(s) - step cost - one collision, with Phi = -PROGRESS D / A.
+        let phi = |d: f32| -rewards::PROGRESS * d / a;
+        let expected = gamma * phi(mean_to_centroid(&e))
+            - phi(before)
             - rewards::STEP_COST
             - rewards::ROBOT_COLLISION;
         assert!(
@@ -591,17 +833,34 @@ mod tests {
             "{} vs {expected}",
             out.reward
         );
-        let mut apart = env(Task::Rendezvous, 2);
-        apart.set_robots(&[pose(-0.5, 0.5, PI), pose(0.5, 0.5, 0.0)]);
-        let calm = apart.step(&[[1.0, 0.0], [1.0, 0.0]]);
-        assert_eq!(calm.contacts.robot_robot, 0);
+        // On completion the next potential is 0: the whole remaining distance is paid out.
+        let mut done = env(Task::Rendezvous, 2);
+        done.set_robots(&[pose(-0.05, 0.0, 0.0), pose(0.2, 0.0, PI)]);
+        let d0 = mean_to_centroid_n(&done);
+        let out = done.step(&[[0.0, 0.0], [1.0, 0.0]]);
+        assert!(out.terminated);
+        let expected = -phi(d0) - rewards::STEP_COST + rewards::COMPLETION;
+        assert!(
+            (out.reward - expected).abs() < 1e-4,
+            "{} vs {expected}",
+            out.reward
+        );
+    }
+
+    fn mean_to_centroid_n(e: &Env) -> f32 {
+        let c = e.centroid();
+        let r = &e.world().robots;
+        r.iter().map(|b| (b.position() - c).norm()).sum::<f32>() / r.len() as f32
     }
 
     #[test]
     fn obstacle_contacts_are_counted() {
         let mut e = env(Task::Navigation, 1);
+        let Obstacle::Circle { centre, radius } = e.world().obstacles[0] else {
+            panic!("the first obstacle is the circle");
+        };
         // Just below the circle obstacle, heading up into it.
-        e.set_robots(&[pose(-0.45, -0.25, PI / 2.0)]);
+        e.set_robots(&[pose(centre.x, centre.y - radius - 0.05, PI / 2.0)]);
         let mut hits = 0;
         for _ in 0..10 {
             hits += e.step(&[[1.0, 0.0]]).contacts.robot_obstacle;
@@ -622,6 +881,87 @@ mod tests {
     }
 
     #[test]
+    fn starts_keep_the_spacing_and_clearances() {
+        for task in Task::ALL {
+            for n in [3, 5, 10] {
+                let mut e = env(task, n);
+                for _ in 0..50 {
+                    e.reset();
+                    let c = e.config().clone();
+                    let p: Vec<Point> = e.world().robots.iter().map(|r| r.position()).collect();
+                    let limit = c.arena_half_extent_m - c.start_wall_clearance_m;
+                    for (i, a) in p.iter().enumerate() {
+                        assert!(a.x.abs() <= limit && a.y.abs() <= limit, "{task} {a:?}");
+                        for o in &e.world().obstacles {
+                            assert!(o.signed_distance(*a) >= c.start_wall_clearance_m);
+                        }
+                        for b in &p[i + 1..] {
+                            assert!((a - b).norm() >= c.start_spacing_m, "{task} N={n}");
+                        }
+                    }
+                    if task == Task::Rendezvous {
+                        // A chain: each robot within sensing range of the one before it.
+                        for w in p.windows(2) {
+                            assert!((w[0] - w[1]).norm() <= c.sensing_radius_m);
+                        }
+                    }
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn observed_velocities_are_pose_differences() {
+        let mut e = env(Task::Rendezvous, 2);
+        e.set_robots(&[pose(0.0, 0.0, 0.0), pose(0.3, 0.0, PI / 2.0)]);
+        // Standing still: no velocity, whatever the command will be.
+        let p = e.percept(0);
+        assert_eq!(p.twist, Twist::default());
+        // Robot 0 drives straight, robot 1 spins in place.
+        e.step(&[[1.0, 0.0], [0.0, 1.0]]);
+        let before = e.world().robots.clone();
+        e.step(&[[1.0, 0.0], [0.0, 1.0]]);
+        let now = &e.world().robots;
+        let dt = e.config().control_period_s;
+        let p = e.percept(0);
+        let expected = (now[0].position() - before[0].position()).norm() / dt;
+        assert!((p.twist.v - expected).abs() < 1e-4);
+        let n = p.neighbours[0];
+        let moved = (now[1].position() - before[1].position()) / dt;
+        assert!((n.velocity - moved).norm() < 1e-5);
+    }
+
+    #[test]
+    fn latency_delays_what_robots_see() {
+        let mut c = TaskConfig::new(Task::Rendezvous, 2);
+        c.pose_latency_steps = 2;
+        let mut e = Env::new(c, 3).unwrap();
+        e.set_robots(&[pose(0.0, 0.0, 0.0), pose(0.3, 0.0, 0.0)]);
+        let start = e.world().robots[0].pose;
+        e.step(&[[1.0, 0.0], [0.0, 0.0]]);
+        e.step(&[[1.0, 0.0], [0.0, 0.0]]);
+        // Two steps late: still the start pose.
+        assert_eq!(e.percept(0).pose, start);
+        e.step(&[[1.0, 0.0], [0.0, 0.0]]);
+        assert!(e.percept(0).pose.position().x > start.position().x);
+    }
+
+    #[test]
+    fn noise_perturbs_measurements_but_not_the_world() {
+        let mut c = TaskConfig::new(Task::Rendezvous, 2);
+        c.observation_noise_m = 0.01;
+        let mut noisy = Env::new(c, 3).unwrap();
+        let mut clean = env(Task::Rendezvous, 2);
+        noisy.set_robots(&[pose(0.0, 0.0, 0.0), pose(0.3, 0.0, 0.0)]);
+        clean.set_robots(&[pose(0.0, 0.0, 0.0), pose(0.3, 0.0, 0.0)]);
+        noisy.step(&[[0.5, 0.0]; 2]);
+        clean.step(&[[0.5, 0.0]; 2]);
+        assert_eq!(noisy.world().robots, clean.world().robots);
+        let err = (noisy.percept(0).pose.position() - clean.percept(0).pose.position()).norm();
+        assert!(err > 0.0 && err < 0.06, "{err}");
+    }
+
+    #[test]
     fn invalid_configs_are_refused() {
         let mut c = TaskConfig::new(Task::Rendezvous, 0);
         assert!(
@@ -638,5 +978,17 @@ mod tests {
                 .to_string()
                 .contains("control_period_s")
         );
+    }
+
+    #[test]
+    fn navigation_gaps_lie_between_the_obstacles() {
+        let a = 1.5;
+        let obstacles = navigation_obstacles(a);
+        for g in navigation_gaps(a) {
+            for o in &obstacles {
+                let clearance = o.signed_distance(g.centre);
+                assert!(clearance >= 0.5 * g.width - 1e-4, "{g:?} {clearance}");
+            }
+        }
     }
 }

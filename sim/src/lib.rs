@@ -4,16 +4,20 @@
 //! - [`Env`]: one environment of a [`Task`](hcswarm_core::Task) with its rewards and
 //!   completion rule; [`TaskConfig`] holds the documented defaults.
 //! - [`BatchedEnv`]: B environments in flat arrays for training, parallel over environments.
-//! - [`HeuristicPolicy`], [`RandomPolicy`], [`run_episode`]: baselines and the episode loop.
+//! - [`LocalPolicy`], [`OraclePolicy`], [`RandomPolicy`], [`run_episode`]: the baselines
+//!   that measure each task's room for cooperation, and the episode loop.
+//! - [`SafeTeam`], [`TeamFilter`]: any policy through one safety filter per robot, as on the floor.
 //! - [`Recording`]: SVG, PNG and GIF pictures of an episode.
 //!
 //! ```
 //! use hcswarm_core::Task;
-//! use hcswarm_sim::{Env, HeuristicPolicy, TaskConfig, run_episode};
+//! use hcswarm_safety::SafetyConfig;
+//! use hcswarm_sim::{Env, OraclePolicy, SafeTeam, TaskConfig, run_episode};
 //!
 //! let mut env = Env::new(TaskConfig::new(Task::Rendezvous, 3), 1).unwrap();
-//! let info = run_episode(&mut env, &mut HeuristicPolicy::new(), None);
-//! assert!(info.success);
+//! let mut team = SafeTeam::new(Box::new(OraclePolicy::new()), SafetyConfig::default());
+//! let info = run_episode(&mut env, &mut team, None);
+//! assert!(info.success && info.collisions == 0);
 //! ```
 
 pub mod batch;
@@ -21,15 +25,17 @@ pub mod config;
 pub mod env;
 pub mod policy;
 pub mod render;
+pub mod safe;
 pub mod stats;
 pub mod world;
 
 pub use batch::{BatchedEnv, EpisodeInfo, env_seed};
 pub use config::{TaskConfig, rewards};
-pub use env::{Env, Prey, StepOutcome};
+pub use env::{Env, Gap, Prey, StepOutcome, navigation_gaps, navigation_obstacles};
 pub use hcswarm_core::Obstacle;
-pub use policy::{HeuristicPolicy, PolicyInput, RandomPolicy, TeamPolicy, run_episode};
+pub use policy::{LocalPolicy, OraclePolicy, PolicyInput, RandomPolicy, TeamPolicy, run_episode};
 pub use render::{Frame, Recording};
+pub use safe::{FilterCounts, SafeTeam, TeamFilter, safety_config};
 pub use stats::EpisodeStats;
 pub use world::{Contacts, RobotBody, World};
 

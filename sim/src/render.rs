@@ -310,12 +310,12 @@ impl Recording {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::{HeuristicPolicy, TaskConfig, run_episode};
+    use crate::{LocalPolicy, TaskConfig, run_episode};
 
     fn recorded(task: Task) -> Recording {
         let mut env = Env::new(TaskConfig::new(task, 3), 5).unwrap();
         let mut rec = Recording::new(&env);
-        run_episode(&mut env, &mut HeuristicPolicy::new(), Some(&mut rec));
+        run_episode(&mut env, &mut LocalPolicy::new(), Some(&mut rec));
         rec
     }
 

@@ -1,3 +1,4 @@
 //! End-to-end tests: one harness, one module per area.
 
 mod safety_closed_loop;
+mod safety_properties;

@@ -1,86 +1,115 @@
-//! The safety filter on every robot of a simulated team with adversarial nominal controls:
-//! no collisions with the filter, collisions without it.
+//! The safety filter on every robot of a team, in closed loop with the simulator's
+//! dynamics: adversarial crowds never touch, robots started inside each other's margins
+//! get free, and antipodal ring swaps deliver every robot (no deadlock).
 
-use hcswarm_core::{Point, PoseExt, Task};
-use hcswarm_safety::{Arena, NeighbourState, SafetyConfig, SafetyFilter, SafetyInput};
-use hcswarm_sim::{Env, TaskConfig};
-
-const EPISODES: u64 = 12;
-const STEPS: u32 = 300;
-
-#[derive(Clone, Copy)]
-enum Adversary {
-    /// Everyone drives at full speed for the arena centre.
-    Centre,
-    /// Everyone drives at full speed for the robot opposite in the team's order.
-    Partner,
-}
-
-/// Robot-robot contacts summed over the episodes, and braking ticks.
-fn run(adversary: Adversary, filtered: bool) -> (u32, u32) {
-    let n = 10;
-    let mut contacts = 0;
-    let mut brakes = 0;
-    let safety = SafetyConfig::default();
-    for seed in 0..EPISODES {
-        let config = TaskConfig::new(Task::Rendezvous, n);
-        assert_eq!(config.projection_distance_m, safety.projection_distance_m);
-        let top_speed = config.calibration.top_speed();
-        let half = config.arena_half_extent_m;
-        let sensing = config.sensing_radius_m;
-        let mut env = Env::new(config, 100 + seed).unwrap();
-        let mut filters: Vec<SafetyFilter> =
-            (0..n).map(|_| SafetyFilter::new(safety.clone())).collect();
-        let mut actions = vec![[0.0f32; 2]; n];
-        let mut neighbours = Vec::with_capacity(n);
-        for _ in 0..STEPS {
-            let robots = env.world().robots.clone();
-            for (i, me) in robots.iter().enumerate() {
-                let goal = match adversary {
-                    Adversary::Centre => Point::origin(),
-                    Adversary::Partner => robots[(i + n / 2) % n].pose.position(),
-                };
-                let to_goal = goal - me.pose.position();
-                let nominal = to_goal * (top_speed / to_goal.norm().max(1e-6));
-                if !filtered {
-                    let body = me.pose.inverse_transform_vector(&nominal) * (1.0 / top_speed);
-                    actions[i] = [body.x, body.y];
-                    continue;
-                }
-                neighbours.clear();
-                neighbours.extend(robots.iter().enumerate().filter_map(|(j, other)| {
-                    let near = (other.pose.position() - me.pose.position()).norm() <= sensing;
-                    (j != i && near).then(|| NeighbourState::cooperative(other.pose))
-                }));
-                let out = filters[i].filter(&SafetyInput {
-                    pose: me.pose,
-                    nominal,
-                    neighbours: &neighbours,
-                    obstacles: &[],
-                    arena: Some(Arena::square(half)),
-                });
-                brakes += out.is_braking() as u32;
-                actions[i] = out.action(&me.pose, top_speed);
-            }
-            contacts += env.step(&actions).contacts.robot_robot;
-        }
-    }
-    (contacts, brakes)
-}
+use hcswarm_core::{Point, pose};
+use hcswarm_safety::SafetyConfig;
+use hcswarm_sim::RobotBody;
+use hcswarm_tests::scenes::{adversarial_starts, go_to_goal, ring_swap};
 
 #[test]
-fn filter_prevents_every_collision_under_adversarial_commands() {
-    for adversary in [Adversary::Centre, Adversary::Partner] {
-        let (with_filter, brakes) = run(adversary, true);
-        let (without, _) = run(adversary, false);
-        println!(
-            "{} episodes x {STEPS} steps, 10 robots: {with_filter} contacts with the filter ({brakes} braking ticks), {without} without",
-            EPISODES
-        );
-        assert_eq!(with_filter, 0, "collisions despite the filter");
+fn adversarial_crowds_never_touch_with_the_filter_and_do_without() {
+    let safety = SafetyConfig::default();
+    let n = 10;
+    for centre in [true, false] {
+        let goal = |i: usize, robots: &[RobotBody]| {
+            if centre {
+                Point::origin()
+            } else {
+                robots[(i + n / 2) % n].position()
+            }
+        };
+        let (mut with, mut without, mut missed) = (0, 0, 0);
+        for seed in 0..12 {
+            let starts = adversarial_starts(n, seed, 1.0);
+            let out = go_to_goal(&safety, &starts, &goal, 150, true, 1.0);
+            with += out.contacts;
+            missed = missed.max(out.longest_missed_escape);
+            without += go_to_goal(&safety, &starts, &goal, 150, false, 1.0).contacts;
+        }
+        println!("centre {centre}: {with} contacts with the filter, {without} without");
+        assert_eq!(with, 0, "collisions despite the filter");
+        assert_eq!(missed, 0, "a robot was left inside a margin it could leave");
         assert!(
             without > 0,
             "the scene must be dangerous without the filter"
         );
     }
+}
+
+#[test]
+fn robots_started_inside_the_margin_end_free_and_untouched() {
+    let safety = SafetyConfig::default();
+    let r = safety.body_radius_m;
+    // Pairs and a triple deep inside each other's margins, one in exact contact, each told
+    // to drive into its partner: the filter alone must part them and keep them apart.
+    let starts = [
+        pose(0.0, 0.0, 0.0),
+        pose(2.0 * r, 0.0, std::f32::consts::PI),
+        pose(0.5, 0.5, 1.0),
+        pose(0.5 + 0.1, 0.5, 2.0),
+        pose(0.5, 0.5 + 0.09, -1.0),
+        pose(-0.5, -0.5, 0.3),
+        pose(-0.5 + 0.12, -0.5, 0.3),
+    ];
+    let partner = [1, 0, 3, 4, 2, 6, 5];
+    let into = |i: usize, robots: &[RobotBody]| robots[partner[i]].position();
+    let out = go_to_goal(&safety, &starts, &into, 150, true, 1.0);
+    assert!(out.first_projected_distance < 0.5 * safety.pair_safety_distance());
+    assert_eq!(out.contacts, 0);
+    assert_eq!(out.brakes, 0);
+    assert_eq!(out.longest_missed_escape, 0);
+    // Every pair ends outside the pair distance, less the discrete-time slack of 1 mm.
+    assert!(
+        out.last_projected_distance >= safety.pair_safety_distance() - 0.001,
+        "{out:?}"
+    );
+}
+
+/// Every robot of every ring swap reaches its goal within `steps`, with no contact and no
+/// pair of projected points more than 2 mm inside the safety distance.
+fn ring_swaps_deliver(n: usize, radius: f32, steps: u32) {
+    let safety = SafetyConfig::default();
+    for (noise, seed) in [(0.0, 0), (0.001, 1), (0.01, 2), (0.01, 3)] {
+        let (starts, goals) = ring_swap(n, radius, noise, seed);
+        let out = go_to_goal(&safety, &starts, &|i, _| goals[i], steps, true, 3.0);
+        let last = out.all_arrived();
+        println!(
+            "N={n} noise {noise}: last arrival {last:?}, min distance {:.4} m",
+            out.min_projected_distance
+        );
+        assert!(
+            last.is_some(),
+            "N={n} noise {noise} seed {seed}: {:?}",
+            out.arrivals
+        );
+        assert_eq!(out.contacts, 0);
+        assert!(out.min_projected_distance >= safety.pair_safety_distance() - 0.002);
+        // Without the deadlock rule the same scene stalls for good.
+        let off = SafetyConfig {
+            stall_fraction: 0.0,
+            ..SafetyConfig::default()
+        };
+        let stuck = go_to_goal(&off, &starts, &|i, _| goals[i], steps, true, 3.0);
+        assert!(
+            stuck.all_arrived().is_none(),
+            "N={n}: the scene must deadlock without the rule"
+        );
+    }
+}
+
+#[test]
+fn ring_swap_of_five_delivers_every_robot() {
+    // The scene of the liveness report: (0.3, 0), (0.0809, 0.2992), ... to the antipodes.
+    ring_swaps_deliver(5, 0.3, 300);
+}
+
+#[test]
+fn ring_swap_of_ten_delivers_every_robot() {
+    ring_swaps_deliver(10, 0.4, 300);
+}
+
+#[test]
+fn ring_swap_of_twenty_delivers_every_robot() {
+    ring_swaps_deliver(20, 0.7, 400);
 }

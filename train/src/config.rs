@@ -78,8 +78,14 @@ pub struct TrainConfig {
     pub envs: usize,
     /// Steps per environment between two updates (the rollout length).
     pub rollout: usize,
-    /// Episode limit in control steps (0: the task's default, 500).
+    /// Episode limit in control steps (0: the task's default, 1000).
     pub episode_limit: u32,
+    /// Pass every action through each robot's safety filter during training, as robots
+    /// run on the floor (slower; see docs/training.md for the cost).
+    pub safety_in_loop: bool,
+    /// Make the task's progress term exactly potential-based for `gamma`
+    /// (`progress_discount = gamma`) instead of the task's default (docs/tasks.md).
+    pub invariant_shaping: bool,
     /// PPO epochs over each rollout.
     pub epochs: usize,
     /// Minibatches per epoch.
@@ -135,6 +141,8 @@ impl Default for TrainConfig {
             envs: 64,
             rollout: 64,
             episode_limit: 0,
+            safety_in_loop: false,
+            invariant_shaping: false,
             epochs: 5,
             minibatches: 2,
             gamma: 0.99,

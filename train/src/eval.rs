@@ -6,7 +6,10 @@ use crate::checkpoint::Checkpoint;
 use crate::nets::{Actor, to_vec};
 use burn::tensor::{Device, Tensor, TensorData};
 use hcswarm_core::Task;
-use hcswarm_sim::{Env, EpisodeStats, PolicyInput, TaskConfig, TeamPolicy, run_episode};
+use hcswarm_sim::{
+    Env, EpisodeStats, FilterCounts, PolicyInput, SafeTeam, TaskConfig, TeamPolicy, run_episode,
+    safety_config,
+};
 use serde::{Deserialize, Serialize};
 
 /// Figures of an evaluation, as `hcswarm eval --json` prints them and bundles record them.
@@ -16,31 +19,52 @@ pub struct EvalReport {
     pub policy: String,
     pub task: Task,
     pub agents: usize,
-    /// Seed of the evaluation environment (episodes follow one another from it).
+    /// Seed of the evaluation environment (episodes follow one another from it, with the
+    /// same starts for every policy).
     pub seed: u64,
+    /// Whether every action went through each robot's safety filter.
+    #[serde(default)]
+    pub safety: bool,
     #[serde(flatten)]
     pub stats: EpisodeStats,
+    /// What the filters did (with `safety`).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub filter: Option<FilterCounts>,
 }
 
-/// Runs `episodes` episodes of `policy` on a fresh environment seeded with `seed`.
+/// Runs `episodes` episodes of `policy` on a fresh environment seeded with `seed`, with or
+/// without each robot's safety filter.
 pub fn evaluate(
     policy: &mut dyn TeamPolicy,
     name: &str,
     config: TaskConfig,
     episodes: usize,
     seed: u64,
+    safety: bool,
 ) -> Result<EvalReport, TrainError> {
     let (task, agents) = (config.task, config.n_agents);
     let mut env = Env::new(config, seed)?;
-    let infos: Vec<_> = (0..episodes)
-        .map(|_| run_episode(&mut env, policy, None))
-        .collect();
+    let mut filter = None;
+    let infos: Vec<_> = if safety {
+        let mut team = SafeTeam::new(policy, safety_config(env.config()));
+        let infos = (0..episodes)
+            .map(|_| run_episode(&mut env, &mut team, None))
+            .collect();
+        filter = Some(team.filter.counts);
+        infos
+    } else {
+        (0..episodes)
+            .map(|_| run_episode(&mut env, policy, None))
+            .collect()
+    };
     Ok(EvalReport {
         policy: name.into(),
         task,
         agents,
         seed,
+        safety,
         stats: EpisodeStats::from_episodes(&infos),
+        filter,
     })
 }
 

@@ -37,7 +37,7 @@ impl BundleId {
 pub fn manifest(
     ckpt: &Checkpoint,
     id: &BundleId,
-    evaluation: Option<&EvalReport>,
+    evaluation: &[EvalReport],
 ) -> Result<Manifest, TrainError> {
     let c = &ckpt.config;
     let task = task_config(c);
@@ -70,7 +70,8 @@ pub fn manifest(
         training: TrainingRecord {
             seed: c.seed,
             steps: ckpt.env_steps,
-            evaluation: evaluation.map(|e| serde_json::to_value(e).expect("a report serialises")),
+            evaluation: (!evaluation.is_empty())
+                .then(|| serde_json::to_value(evaluation).expect("reports serialise")),
         },
         onnx_opset: OPSET,
         sample_observation: Some(sample),
@@ -83,7 +84,7 @@ pub fn export_bundle(
     ckpt: &Checkpoint,
     dir: &Path,
     id: &BundleId,
-    evaluation: Option<&EvalReport>,
+    evaluation: &[EvalReport],
 ) -> Result<Manifest, TrainError> {
     let manifest = manifest(ckpt, id, evaluation)?;
     let actor = actor_onnx(manifest.observation.size, None, &ckpt.actor_mlp());

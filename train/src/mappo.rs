@@ -155,7 +155,11 @@ impl Trainer {
     ) -> Result<Self, crate::TrainError> {
         config.validate()?;
         let env_seed = config.seed ^ (state.update as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15);
-        let env = BatchedEnv::new(task_config(&config), config.envs, env_seed)?;
+        let task = task_config(&config);
+        let mut env = BatchedEnv::new(task.clone(), config.envs, env_seed)?;
+        if config.safety_in_loop {
+            env = env.with_safety(hcswarm_sim::safety_config(&task));
+        }
         let rollout = Rollout::new(
             config.rollout,
             config.envs,
@@ -578,6 +582,10 @@ pub fn task_config(config: &TrainConfig) -> TaskConfig {
     let mut task = TaskConfig::new(config.task, config.agents);
     if config.episode_limit > 0 {
         task.episode_limit = config.episode_limit;
+    }
+    if config.invariant_shaping {
+        // Exactly potential-based shaping for the discount the trainer uses.
+        task.progress_discount = config.gamma;
     }
     task
 }

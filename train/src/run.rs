@@ -75,7 +75,10 @@ fn metrics_row(m: &UpdateMetrics) -> String {
 pub struct RunSummary {
     pub dir: PathBuf,
     pub bundle_dir: PathBuf,
+    /// The final evaluation without the safety filter (as trained).
     pub evaluation: EvalReport,
+    /// The same episodes through each robot's safety filter (as robots run).
+    pub evaluation_filtered: EvalReport,
     pub updates: usize,
     pub env_steps: u64,
     pub wall_s: f64,
@@ -150,26 +153,26 @@ pub fn train(
 fn finish(ckpt: &Checkpoint, dir: &Path) -> Result<RunSummary, TrainError> {
     let c = &ckpt.config;
     let mut policy = CheckpointPolicy::new(ckpt);
-    let evaluation = evaluate(
-        &mut policy,
-        &dir.display().to_string(),
-        task_config(c),
-        c.eval_episodes,
-        c.seed.wrapping_add(1_000_003),
-    )?;
+    let [evaluation, evaluation_filtered] = [false, true].map(|safety| {
+        evaluate(
+            &mut policy,
+            &dir.display().to_string(),
+            task_config(c),
+            c.eval_episodes,
+            c.seed.wrapping_add(1_000_003),
+            safety,
+        )
+    });
+    let (evaluation, evaluation_filtered) = (evaluation?, evaluation_filtered?);
+    let both = [evaluation.clone(), evaluation_filtered.clone()];
     let eval_path = dir.join("eval.json");
-    let json = serde_json::to_string_pretty(&evaluation).expect("a report serialises");
+    let json = serde_json::to_string_pretty(&both).expect("reports serialise");
     std::fs::write(&eval_path, json).map_err(|e| io_error(&eval_path, e))?;
     let bundle_dir = dir.join("bundle");
     if bundle_dir.exists() {
         std::fs::remove_dir_all(&bundle_dir).map_err(|e| io_error(&bundle_dir, e))?;
     }
-    export_bundle(
-        ckpt,
-        &bundle_dir,
-        &BundleId::default_for(ckpt),
-        Some(&evaluation),
-    )?;
+    export_bundle(ckpt, &bundle_dir, &BundleId::default_for(ckpt), &both)?;
     let curve = Curve::from_metrics_csv(&dir.join("metrics.csv"), "episode_return")?;
     plot_learning_curves(
         &[(
@@ -183,6 +186,7 @@ fn finish(ckpt: &Checkpoint, dir: &Path) -> Result<RunSummary, TrainError> {
         dir: dir.to_owned(),
         bundle_dir,
         evaluation,
+        evaluation_filtered,
         updates: ckpt.update,
         env_steps: ckpt.env_steps,
         wall_s: ckpt.wall_s,

@@ -50,7 +50,7 @@ fn short_rendezvous_run_beats_the_untrained_policy() {
     let episodes = 10;
     let eval = |ckpt: &Checkpoint| {
         let mut policy = CheckpointPolicy::new(ckpt);
-        evaluate(&mut policy, "test", task.clone(), episodes, 77)
+        evaluate(&mut policy, "test", task.clone(), episodes, 77, false)
             .unwrap()
             .stats
     };
@@ -228,12 +228,12 @@ fn export_with_a_chosen_name_and_version() {
         version: "7".into(),
     };
     let out = dir.path().join("pp/7");
-    let m = export_bundle(&ckpt, &out, &id, None).unwrap();
+    let m = export_bundle(&ckpt, &out, &id, &[]).unwrap();
     assert_eq!((m.name.as_str(), m.version.as_str()), ("pp", "7"));
     assert_eq!(read_bundle(&out).unwrap().manifest, m);
     let bad = BundleId {
         name: "no/slash".into(),
         version: "1".into(),
     };
-    assert!(export_bundle(&ckpt, &dir.path().join("x"), &bad, None).is_err());
+    assert!(export_bundle(&ckpt, &dir.path().join("x"), &bad, &[]).is_err());
 }

@@ -1,11 +1,11 @@
 //! `hcswarm demo`: the demo swarm on the bundled simulator.
 //!
-//! Today the demo drives each task's team with the scripted heuristic policy, filtered by
-//! each robot's safety filter, inside the simulator process, prints steps to complete, and writes a GIF, a trajectory SVG and a
-//! PNG of each task. It grows into the full swarm (simulator node, policy server with the
+//! Today the demo drives each task's team with the scripted local policy, filtered by each
+//! robot's safety filter, inside the simulator process, prints steps to complete, and writes
+//! a GIF, a trajectory SVG and a PNG of each task. It grows into the full swarm (simulator node, policy server with the
 //! bundled models, one runtime per robot, all over Zenoh) as those parts land.
 
-use super::sim::{BuiltinPolicy, evaluate, table_row, write_pictures};
+use super::sim::{BuiltinPolicy, TABLE_HEADER, evaluate, table_row, write_pictures};
 use anyhow::Result;
 use clap::Args;
 use hcswarm_core::Task;
@@ -34,18 +34,17 @@ pub struct DemoArgs {
 pub fn run(args: DemoArgs) -> Result<()> {
     anyhow::ensure!(args.episodes > 0, "--episodes must be at least 1");
     println!(
-        "hcswarm demo: {} robots per team, scripted heuristic policy through each robot's safety filter, bundled simulator",
+        "hcswarm demo: {} robots per team, the scripted local policy through each robot's safety filter, bundled simulator",
         args.agents
     );
-    println!("| task | N | policy | episodes | steps to complete | success | collisions/episode |");
-    println!("|---|---|---|---|---|---|---|");
+    println!("{TABLE_HEADER}");
     let mut summary = Vec::new();
     let mut pictures = Vec::new();
     for task in Task::ALL {
         let config = TaskConfig::new(task, args.agents);
-        let (stats, _, recording) = evaluate(
+        let evaluation = evaluate(
             config,
-            BuiltinPolicy::Heuristic,
+            BuiltinPolicy::Local,
             true,
             args.episodes,
             args.seed,
@@ -53,9 +52,16 @@ pub fn run(args: DemoArgs) -> Result<()> {
         )?;
         println!(
             "{}",
-            table_row(task, args.agents, "heuristic + safety", &stats)
+            table_row(
+                task,
+                args.agents,
+                "local + safety",
+                &evaluation.stats,
+                evaluation.filter.as_ref()
+            )
         );
-        if let Some(rec) = recording {
+        let stats = evaluation.stats;
+        if let Some(rec) = evaluation.recording {
             pictures.extend(write_pictures(
                 &rec,
                 &args.out,
@@ -63,7 +69,7 @@ pub fn run(args: DemoArgs) -> Result<()> {
                 args.picture_size,
             )?);
         }
-        summary.push(serde_json::json!({ "task": task, "agents": args.agents, "policy": "heuristic", "safety": true, "stats": stats }));
+        summary.push(serde_json::json!({ "task": task, "agents": args.agents, "policy": "local", "safety": true, "stats": stats, "filter": evaluation.filter }));
     }
     let path = args.out.join("summary.json");
     std::fs::write(&path, serde_json::to_string_pretty(&summary)?)?;

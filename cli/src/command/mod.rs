@@ -3,6 +3,5 @@
 pub mod demo;
 pub mod models;
 pub mod policy_server;
-mod safe_team;
 pub mod sim;
 pub mod train;

@@ -1,23 +1,41 @@
 //! `hcswarm sim`: episodes of one task with a built-in policy, figures and pictures.
 
-use super::safe_team::SafeTeam;
 use anyhow::{Context, Result};
 use clap::{Args, ValueEnum};
 use hcswarm_core::Task;
-use hcswarm_safety::{Arena, SafetyConfig};
 use hcswarm_sim::{
-    Env, EpisodeInfo, EpisodeStats, HeuristicPolicy, RandomPolicy, Recording, TaskConfig,
-    TeamPolicy, run_episode,
+    Env, EpisodeStats, FilterCounts, LocalPolicy, OraclePolicy, RandomPolicy, Recording, SafeTeam,
+    TaskConfig, TeamPolicy, run_episode, safety_config,
 };
 use std::path::{Path, PathBuf};
 
 /// Built-in policies.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, ValueEnum)]
 pub enum BuiltinPolicy {
-    /// The scripted per-task controller (a sanity baseline).
-    Heuristic,
+    /// The best scripted policy that sees only each robot's own observation.
+    Local,
+    /// A scripted team that sees the whole state and plans together.
+    Oracle,
     /// Uniformly random actions.
     Random,
+}
+
+impl BuiltinPolicy {
+    pub fn name(self) -> &'static str {
+        match self {
+            BuiltinPolicy::Local => "local",
+            BuiltinPolicy::Oracle => "oracle",
+            BuiltinPolicy::Random => "random",
+        }
+    }
+
+    fn build(self, seed: u64) -> Box<dyn TeamPolicy> {
+        match self {
+            BuiltinPolicy::Local => Box::new(LocalPolicy::new()),
+            BuiltinPolicy::Oracle => Box::new(OraclePolicy::new()),
+            BuiltinPolicy::Random => Box::new(RandomPolicy::new(seed)),
+        }
+    }
 }
 
 #[derive(Args, Debug)]
@@ -35,18 +53,25 @@ pub struct SimArgs {
     #[arg(long, default_value_t = 1)]
     pub seed: u64,
     /// Policy driving the robots.
-    #[arg(long, value_enum, default_value_t = BuiltinPolicy::Heuristic)]
+    #[arg(long, value_enum, default_value_t = BuiltinPolicy::Local)]
     pub policy: BuiltinPolicy,
     /// Standard deviation of multiplicative wheel-speed noise (0 = off).
     #[arg(long, default_value_t = 0.0)]
     pub noise: f32,
+    /// Standard deviation of the error on measured positions, m (0 = off).
+    #[arg(long, default_value_t = 0.0)]
+    pub pose_noise: f32,
+    /// Robots observe poses this many control steps old.
+    #[arg(long, default_value_t = 0)]
+    pub latency: u32,
     /// Write the first episode as GIF, SVG trajectory and PNG last frame into this folder.
     #[arg(long)]
     pub record: Option<PathBuf>,
     /// Side of the rendered pictures in pixels.
     #[arg(long, default_value_t = 360)]
     pub picture_size: u32,
-    /// Pass every action through each robot's safety filter, as the robot runtime does.
+    /// Also run every episode through each robot's safety filter, as robots run on the
+    /// floor, and report both (the pictures show the filtered run).
     #[arg(long)]
     pub safety: bool,
     /// Print the figures as JSON instead of a table.
@@ -54,36 +79,29 @@ pub struct SimArgs {
     pub json: bool,
 }
 
-/// Runs `episodes` episodes and returns their figures, and the first one's recording.
+/// Figures of one evaluation.
+pub struct Evaluation {
+    pub stats: EpisodeStats,
+    /// What the filters did, when the run went through them.
+    pub filter: Option<FilterCounts>,
+    /// The first episode, when asked for.
+    pub recording: Option<Recording>,
+}
+
+/// Runs `episodes` episodes from `seed` (the same starts for every policy and either way)
+/// with or without each robot's safety filter.
 pub fn evaluate(
     config: TaskConfig,
     policy: BuiltinPolicy,
-    safety: bool,
+    filtered: bool,
     episodes: usize,
     seed: u64,
     record: bool,
-) -> Result<(EpisodeStats, Vec<EpisodeInfo>, Option<Recording>)> {
+) -> Result<Evaluation> {
     let mut env = Env::new(config, seed).context("building the simulator")?;
-    let mut policy: Box<dyn TeamPolicy> = match policy {
-        BuiltinPolicy::Heuristic => Box::new(HeuristicPolicy::new()),
-        BuiltinPolicy::Random => Box::new(RandomPolicy::new(seed)),
-    };
-    if safety {
-        let c = env.config();
-        let safety_config = SafetyConfig {
-            body_radius_m: c.calibration.body_radius_m,
-            projection_distance_m: c.projection_distance_m,
-            max_speed: c.calibration.top_speed(),
-            ..SafetyConfig::default()
-        };
-        let arena = Arena::square(c.arena_half_extent_m);
-        policy = Box::new(SafeTeam::new(
-            policy,
-            safety_config,
-            env.world().obstacles.clone(),
-            arena,
-        ));
-    }
+    let mut safe = SafeTeam::new(policy.build(seed), safety_config(env.config()));
+    let mut plain = policy.build(seed);
+    let team: &mut dyn TeamPolicy = if filtered { &mut safe } else { plain.as_mut() };
     let mut recording = record.then(|| Recording::new(&env));
     let mut infos = Vec::with_capacity(episodes);
     for episode in 0..episodes {
@@ -92,9 +110,13 @@ pub fn evaluate(
         } else {
             None
         };
-        infos.push(run_episode(&mut env, policy.as_mut(), rec));
+        infos.push(run_episode(&mut env, team, rec));
     }
-    Ok((EpisodeStats::from_episodes(&infos), infos, recording))
+    Ok(Evaluation {
+        stats: EpisodeStats::from_episodes(&infos),
+        filter: filtered.then_some(safe.filter.counts),
+        recording,
+    })
 }
 
 /// Writes `NAME.gif`, `NAME-trajectory.svg` and `NAME-last.png` under `dir`.
@@ -128,49 +150,89 @@ pub fn write_pictures(
 pub fn run(args: SimArgs) -> Result<()> {
     let mut config = TaskConfig::new(args.task, args.agents);
     config.actuation_noise = args.noise;
+    config.observation_noise_m = args.pose_noise;
+    config.pose_latency_steps = args.latency;
     anyhow::ensure!(args.episodes > 0, "--episodes must be at least 1");
-    let (stats, _, recording) = evaluate(
-        config,
-        args.policy,
-        args.safety,
-        args.episodes,
-        args.seed,
-        args.record.is_some(),
-    )?;
-    if args.json {
-        let report = serde_json::json!({
-            "task": args.task,
-            "agents": args.agents,
-            "policy": format!("{:?}", args.policy).to_lowercase(),
-            "safety": args.safety,
-            "seed": args.seed,
-            "stats": stats,
-        });
-        println!("{}", serde_json::to_string_pretty(&report)?);
-    } else {
-        println!(
-            "| task | N | policy | episodes | steps to complete | success | collisions/episode |"
-        );
-        println!("|---|---|---|---|---|---|---|");
-        let mut name = format!("{:?}", args.policy).to_lowercase();
-        if args.safety {
-            name.push_str(" + safety");
-        }
-        println!("{}", table_row(args.task, args.agents, &name, &stats));
+    let record = args.record.is_some();
+    let mut runs = vec![(
+        false,
+        evaluate(
+            config.clone(),
+            args.policy,
+            false,
+            args.episodes,
+            args.seed,
+            record && !args.safety,
+        )?,
+    )];
+    if args.safety {
+        runs.push((
+            true,
+            evaluate(config, args.policy, true, args.episodes, args.seed, record)?,
+        ));
     }
-    if let (Some(dir), Some(rec)) = (&args.record, &recording) {
-        let name = format!("{}-{}", args.task, args.agents);
-        for path in write_pictures(rec, dir, &name, args.picture_size)? {
-            eprintln!("wrote {}", path.display());
+    if args.json {
+        let rows: Vec<_> = runs
+            .iter()
+            .map(|(filtered, e)| {
+                serde_json::json!({
+                    "task": args.task,
+                    "agents": args.agents,
+                    "policy": args.policy.name(),
+                    "safety": filtered,
+                    "seed": args.seed,
+                    "stats": e.stats,
+                    "filter": e.filter,
+                })
+            })
+            .collect();
+        println!("{}", serde_json::to_string_pretty(&rows)?);
+    } else {
+        println!("{TABLE_HEADER}");
+        for (filtered, e) in &runs {
+            let mut name = args.policy.name().to_owned();
+            if *filtered {
+                name.push_str(" + safety");
+            }
+            println!(
+                "{}",
+                table_row(args.task, args.agents, &name, &e.stats, e.filter.as_ref())
+            );
+        }
+    }
+    for (_, e) in &runs {
+        if let (Some(dir), Some(rec)) = (&args.record, &e.recording) {
+            let name = format!("{}-{}", args.task, args.agents);
+            for path in write_pictures(rec, dir, &name, args.picture_size)? {
+                eprintln!("wrote {}", path.display());
+            }
         }
     }
     Ok(())
 }
 
+/// Header of [`table_row`]'s table.
+pub const TABLE_HEADER: &str = "| task | N | policy | episodes | steps to complete | success | collisions/episode | interventions/episode | sidesteps/episode | brakes/episode |\n|---|---|---|---|---|---|---|---|---|---|";
+
 /// One Markdown table row of figures.
-pub fn table_row(task: Task, agents: usize, policy: &str, s: &EpisodeStats) -> String {
+pub fn table_row(
+    task: Task,
+    agents: usize,
+    policy: &str,
+    s: &EpisodeStats,
+    filter: Option<&FilterCounts>,
+) -> String {
+    let per_episode = |count: u64| format!("{:.1}", count as f64 / s.episodes.max(1) as f64);
+    let (interventions, sidesteps, brakes) = match filter {
+        Some(f) => (
+            per_episode(f.interventions),
+            per_episode(f.sidesteps),
+            per_episode(f.brakes),
+        ),
+        None => ("-".into(), "-".into(), "-".into()),
+    };
     format!(
-        "| {task} | {agents} | {policy} | {} | {:.1} ± {:.1} | {:.0}% | {:.2} |",
+        "| {task} | {agents} | {policy} | {} | {:.1} ± {:.1} | {:.0}% | {:.2} | {interventions} | {sidesteps} | {brakes} |",
         s.episodes,
         s.steps_mean,
         s.steps_std_error,

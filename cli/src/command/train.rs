@@ -44,6 +44,10 @@ pub struct TrainArgs {
     /// learning_curve.svg are written there.
     #[arg(long, required_unless_present = "print_config")]
     pub out: Option<PathBuf>,
+    /// Pass every action through each robot's safety filter during training, as robots run
+    /// on the floor [default: off].
+    #[arg(long)]
+    pub safety_in_loop: bool,
     /// Continue the run saved in --out (its last checkpoint) instead of refusing to overwrite it;
     /// without --config, the run's recorded config.toml is the base the flags override.
     #[arg(long)]
@@ -81,6 +85,9 @@ pub fn run_train(args: TrainArgs) -> Result<()> {
     }
     if let Some(v) = args.envs {
         config.envs = v;
+    }
+    if args.safety_in_loop {
+        config.safety_in_loop = true;
     }
     config.validate()?;
     if args.print_config {
@@ -181,21 +188,22 @@ pub fn run_export(args: ExportArgs) -> Result<()> {
     if let Some(version) = args.bundle_version {
         id.version = version;
     }
-    let evaluation = if args.episodes > 0 {
-        let task = hcswarm_train::mappo::task_config(&ckpt.config);
+    let mut evaluation = Vec::new();
+    if args.episodes > 0 {
         let mut policy = CheckpointPolicy::new(&ckpt);
         let name = args.checkpoint.display().to_string();
-        Some(evaluate(
-            &mut policy,
-            &name,
-            task,
-            args.episodes,
-            ckpt.config.seed + 1_000_003,
-        )?)
-    } else {
-        None
-    };
-    let manifest = export_bundle(&ckpt, &args.out, &id, evaluation.as_ref())?;
+        for safety in [false, true] {
+            evaluation.push(evaluate(
+                &mut policy,
+                &name,
+                hcswarm_train::mappo::task_config(&ckpt.config),
+                args.episodes,
+                ckpt.config.seed + 1_000_003,
+                safety,
+            )?);
+        }
+    }
+    let manifest = export_bundle(&ckpt, &args.out, &id, &evaluation)?;
     println!(
         "wrote bundle {}/{} ({} on {}) to {}",
         manifest.name,
@@ -223,6 +231,10 @@ pub struct EvalArgs {
     /// Seed of the evaluation environment.
     #[arg(long, default_value_t = 1)]
     pub seed: u64,
+    /// Also run the same episodes through each robot's safety filter, as robots run on the
+    /// floor, and report both.
+    #[arg(long)]
+    pub safety: bool,
     /// Print the report as JSON instead of a table.
     #[arg(long)]
     pub json: bool,
@@ -233,69 +245,88 @@ pub fn run_eval(args: EvalArgs) -> Result<()> {
         bail!("--episodes must be at least 1");
     }
     let name = args.policy.display().to_string();
-    let report = if args.policy.join("manifest.json").exists() {
-        let files = read_bundle(&args.policy).with_context(|| format!("reading bundle {name}"))?;
-        let trained_agents = files
-            .manifest
-            .hyperparameters
-            .get("agents")
-            .and_then(|v| v.as_u64())
-            .map(|v| v as usize);
-        let engine =
-            Engine::load(&files, None).with_context(|| format!("loading bundle {name}"))?;
-        let task = args.task.unwrap_or(files.manifest.task);
-        if task != files.manifest.task {
-            bail!(
-                "bundle {name} was trained on {}, not {task}",
-                files.manifest.task
-            );
-        }
-        let agents = args.agents.or(trained_agents).unwrap_or(3);
-        let mut policy = BundlePolicy::new(engine);
-        evaluate(
-            &mut policy,
+    let (mut policy, config): (Box<dyn TeamPolicy>, TaskConfig) =
+        if args.policy.join("manifest.json").exists() {
+            let files =
+                read_bundle(&args.policy).with_context(|| format!("reading bundle {name}"))?;
+            let trained_agents = files
+                .manifest
+                .hyperparameters
+                .get("agents")
+                .and_then(|v| v.as_u64())
+                .map(|v| v as usize);
+            let engine =
+                Engine::load(&files, None).with_context(|| format!("loading bundle {name}"))?;
+            let task = args.task.unwrap_or(files.manifest.task);
+            if task != files.manifest.task {
+                bail!(
+                    "bundle {name} was trained on {}, not {task}",
+                    files.manifest.task
+                );
+            }
+            let agents = args.agents.or(trained_agents).unwrap_or(3);
+            (
+                Box::new(BundlePolicy::new(engine)),
+                TaskConfig::new(task, agents),
+            )
+        } else {
+            let path = if args.policy.is_dir() {
+                args.policy.join(CHECKPOINT_FILE)
+            } else {
+                args.policy.clone()
+            };
+            let ckpt = Checkpoint::load(&path)?;
+            let task = args.task.unwrap_or(ckpt.config.task);
+            if task != ckpt.config.task {
+                bail!(
+                    "checkpoint {name} was trained on {}, not {task}",
+                    ckpt.config.task
+                );
+            }
+            let mut config = hcswarm_train::mappo::task_config(&ckpt.config);
+            config.n_agents = args.agents.unwrap_or(ckpt.config.agents);
+            (Box::new(CheckpointPolicy::new(&ckpt)), config)
+        };
+    let ways: &[bool] = if args.safety {
+        &[false, true]
+    } else {
+        &[false]
+    };
+    let mut reports = Vec::new();
+    for &safety in ways {
+        reports.push(evaluate(
+            policy.as_mut(),
             &name,
-            TaskConfig::new(task, agents),
+            config.clone(),
             args.episodes,
             args.seed,
-        )?
-    } else {
-        let path = if args.policy.is_dir() {
-            args.policy.join(CHECKPOINT_FILE)
-        } else {
-            args.policy.clone()
-        };
-        let ckpt = Checkpoint::load(&path)?;
-        let task = args.task.unwrap_or(ckpt.config.task);
-        if task != ckpt.config.task {
-            bail!(
-                "checkpoint {name} was trained on {}, not {task}",
-                ckpt.config.task
-            );
-        }
-        let mut config = hcswarm_train::mappo::task_config(&ckpt.config);
-        config.n_agents = args.agents.unwrap_or(ckpt.config.agents);
-        let mut policy = CheckpointPolicy::new(&ckpt);
-        evaluate(&mut policy, &name, config, args.episodes, args.seed)?
-    };
-    print_report(&report, args.json);
+            safety,
+        )?);
+    }
+    print_reports(&reports, args.json);
     Ok(())
 }
 
-fn print_report(r: &EvalReport, json: bool) {
+fn print_reports(reports: &[EvalReport], json: bool) {
     if json {
         println!(
             "{}",
-            serde_json::to_string_pretty(r).expect("a report serialises")
+            serde_json::to_string_pretty(reports).expect("reports serialise")
         );
         return;
     }
-    println!("| task | N | policy | episodes | steps to complete | success | collisions/episode |");
-    println!("|---|---|---|---|---|---|---|");
-    println!(
-        "{}",
-        super::sim::table_row(r.task, r.agents, &r.policy, &r.stats)
-    );
+    println!("{}", super::sim::TABLE_HEADER);
+    for r in reports {
+        let policy = if r.safety {
+            format!("{} + safety", r.policy)
+        } else {
+            r.policy.clone()
+        };
+        println!(
+            "{}",
+            super::sim::table_row(r.task, r.agents, &policy, &r.stats, r.filter.as_ref())
+        );
+    }
 }
 
 /// A bundle run by the policy server's engine (tract), with the server's history rule.

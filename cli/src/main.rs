@@ -22,6 +22,10 @@ enum Command {
     Demo(command::demo::DemoArgs),
     /// Run episodes of a task in the simulator and report steps to complete.
     Sim(command::sim::SimArgs),
+    /// Run the simulator as a Zenoh node that robots' runtimes drive.
+    SimNode(command::sim_node::SimNodeArgs),
+    /// Run one robot's control loop: sense, policy over Zenoh, safety filter, wheels.
+    Runtime(command::runtime::RuntimeArgs),
     /// Serve a swarm's robots with the active bundle over Zenoh, with the admin API.
     PolicyServer(command::policy_server::PolicyServerArgs),
     /// Talk to a policy server's admin API; write fixture bundles.
@@ -46,6 +50,8 @@ fn main() -> ExitCode {
     let result = match cli.command {
         Command::Demo(args) => command::demo::run(args),
         Command::Sim(args) => command::sim::run(args),
+        Command::SimNode(args) => command::sim_node::run(args),
+        Command::Runtime(args) => command::runtime::run(args),
         Command::PolicyServer(args) => command::policy_server::run(args),
         Command::Models(args) => command::models::run(args),
         Command::Train(args) => command::train::run_train(args),

@@ -22,6 +22,8 @@ fn every_subcommand_documents_its_defaults() {
     for sub in [
         "demo",
         "sim",
+        "sim-node",
+        "runtime",
         "policy-server",
         "models",
         "train",
@@ -92,28 +94,76 @@ fn bad_arguments_fail_with_a_clear_message() {
 }
 
 #[test]
-fn demo_writes_its_pictures() {
-    let dir = std::env::temp_dir().join(format!("hcswarm-demo-test-{}", std::process::id()));
+fn demo_runs_the_whole_stack_over_zenoh() {
+    // Simulator node, policy server with the bundled model, one runtime per robot: the
+    // README's first command, lock-step, two episodes.
+    let dir = tempfile::tempdir().unwrap();
     let out = hcswarm(&[
         "demo",
         "--out",
-        dir.to_str().unwrap(),
+        dir.path().to_str().unwrap(),
+        "--episodes",
+        "2",
+        "--picture-size",
+        "64",
+    ]);
+    assert_success(&out);
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    assert!(stdout.contains("episode 1: completed"), "{stdout}");
+    let gif = std::fs::read(dir.path().join("navigation-3-stack.gif")).unwrap();
+    assert_eq!(&gif[..6], b"GIF89a");
+    let summary: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(dir.path().join("summary.json")).unwrap()).unwrap();
+    let episodes = summary["episodes"].as_array().unwrap();
+    assert_eq!(episodes.len(), 2);
+    for e in episodes {
+        assert_eq!(e["success"], true, "{summary}");
+        assert_eq!(e["collisions"], 0, "{summary}");
+        assert_eq!(e["late_ticks"], 0, "{summary}");
+    }
+    // Every robot ran every tick and reported its loop's latency.
+    let steps: u64 = episodes.iter().map(|e| e["steps"].as_u64().unwrap()).sum();
+    assert_eq!(summary["robot_ticks"].as_u64().unwrap(), 3 * steps);
+    assert_eq!(summary["stopped_robot_ticks"], 0);
+    let latency = summary["latency"].as_object().unwrap();
+    assert_eq!(latency.len(), 3);
+    for stages in latency.values() {
+        let names: Vec<&str> = stages
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|s| s["stage"].as_str().unwrap())
+            .collect();
+        assert!(
+            names.contains(&"policy") && names.contains(&"total"),
+            "{names:?}"
+        );
+    }
+}
+
+#[test]
+fn demo_in_process_writes_every_task() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = hcswarm(&[
+        "demo",
+        "--in-process",
+        "--out",
+        dir.path().to_str().unwrap(),
         "--episodes",
         "1",
-        "--agents",
+        "--in-process-agents",
         "3",
         "--picture-size",
         "64",
     ]);
     assert_success(&out);
     for task in ["predator-prey", "rendezvous", "navigation"] {
-        let gif = std::fs::read(dir.join(format!("{task}-3.gif"))).unwrap();
+        let gif = std::fs::read(dir.path().join(format!("{task}-3.gif"))).unwrap();
         assert_eq!(&gif[..6], b"GIF89a");
     }
     let summary: serde_json::Value =
-        serde_json::from_slice(&std::fs::read(dir.join("summary.json")).unwrap()).unwrap();
+        serde_json::from_slice(&std::fs::read(dir.path().join("summary.json")).unwrap()).unwrap();
     assert_eq!(summary.as_array().unwrap().len(), 3);
-    std::fs::remove_dir_all(dir).ok();
 }
 
 fn free_port() -> u16 {
@@ -449,5 +499,5 @@ fn bundled_models_load_and_solve_their_task() {
         }
         checked += 1;
     }
-    assert!(checked >= 1, "the trained bundles are in models/");
+    assert!(checked >= 2, "the trained bundles are in models/");
 }

@@ -6,8 +6,9 @@
 //! carries `wire`, the [`WIRE_VERSION`] it was written with; decoders refuse other versions
 //! with [`WireError::Version`] rather than guessing.
 
+use crate::geometry::{Point, Pose2};
 use crate::kinematics::WheelSpeeds;
-use crate::percept::Percept;
+use crate::percept::{Percept, TargetPercept};
 use crate::task::Task;
 use serde::de::DeserializeOwned;
 use serde::{Deserialize, Serialize};
@@ -125,6 +126,8 @@ wire_message!(ActionMsg, "action");
 pub struct WheelCommandMsg {
     pub wire: u16,
     pub robot: String,
+    /// Episode and tick of the percept this command answers.
+    pub episode: u64,
     pub seq: u64,
     pub stamp_ns: u64,
     /// Motor steps per second, already saturated to the robot's limit.
@@ -137,11 +140,65 @@ wire_message!(WheelCommandMsg, "wheels");
 pub struct PerceptMsg {
     pub wire: u16,
     pub robot: String,
+    /// Episode of the simulator node (0 for a real robot).
+    pub episode: u64,
+    /// Control tick within the episode; the robot's wheel command for it carries the same number.
     pub seq: u64,
     pub stamp_ns: u64,
     pub percept: Percept,
 }
 wire_message!(PerceptMsg, "percept");
+
+/// One measured pose of a tracked body (`hcswarm/<swarm>/mocap/<id>/pose`), as a motion
+/// capture bridge publishes it: the body's axle centre and heading in the arena frame.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct PoseMsg {
+    pub wire: u16,
+    /// The tracked body: a robot id, or `prey` for Predator-Prey's prey.
+    pub body: String,
+    /// When the pose was measured, nanoseconds since the Unix epoch.
+    pub stamp_ns: u64,
+    pub pose: Pose2,
+}
+wire_message!(PoseMsg, "pose");
+
+/// The simulator's ground truth after each tick (`hcswarm/<swarm>/sim/state`), for viewers
+/// and tests.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct SimStateMsg {
+    pub wire: u16,
+    pub episode: u64,
+    /// Ticks taken in the episode.
+    pub step: u32,
+    pub stamp_ns: u64,
+    /// Robot ids, in the order of `poses`.
+    pub robots: Vec<String>,
+    pub poses: Vec<Pose2>,
+    pub prey: Option<Point>,
+    pub target: Option<TargetPercept>,
+    /// Robot-robot contacts and robot-obstacle contacts during the tick.
+    pub robot_contacts: u32,
+    pub obstacle_contacts: u32,
+    /// Robots whose wheel command for this tick did not arrive in time (they held still).
+    pub late_robots: Vec<String>,
+}
+wire_message!(SimStateMsg, "sim-state");
+
+/// The end of a simulator episode (`hcswarm/<swarm>/sim/episode`).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct EpisodeMsg {
+    pub wire: u16,
+    pub episode: u64,
+    /// Ticks until completion, or the limit.
+    pub steps: u32,
+    /// Whether the task was completed.
+    pub success: bool,
+    /// Robot-robot and robot-obstacle contacts over the episode.
+    pub collisions: u32,
+    /// Ticks on which some robot's command was late.
+    pub late_ticks: u32,
+}
+wire_message!(EpisodeMsg, "episode");
 
 /// What a robot's runtime is doing.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
@@ -168,8 +225,24 @@ pub struct StatusMsg {
     pub interventions: u64,
     /// Malformed or wrong-version messages dropped so far.
     pub dropped: u64,
+    /// Ticks on which the robot stopped (no fresh action, no fresh sensing, a lost link).
+    pub stopped_ticks: u64,
+    /// Latency of each stage of the control loop since the runtime started.
+    pub latency: Vec<StageLatency>,
 }
 wire_message!(StatusMsg, "status");
+
+/// Latency figures of one stage of a runtime's control loop.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct StageLatency {
+    /// `sense`, `policy` (observation out to action in), `filter`, `actuate`, or `total`
+    /// (sensing to wheels).
+    pub stage: String,
+    pub count: u64,
+    pub p50_us: f32,
+    pub p99_us: f32,
+    pub max_us: f32,
+}
 
 #[cfg(test)]
 mod tests {
@@ -224,6 +297,31 @@ mod tests {
     }
 
     #[test]
+    fn poses_travel_as_nalgebra_writes_them() {
+        let msg = PoseMsg {
+            wire: WIRE_VERSION,
+            body: "epuck-1".into(),
+            stamp_ns: 5,
+            pose: crate::geometry::pose(0.5, -0.25, 0.0),
+        };
+        let bytes = msg.to_bytes();
+        assert_eq!(PoseMsg::from_bytes(&bytes).unwrap(), msg);
+        // {"rotation": [cos, sin], "translation": [x, y]}, readable by any MessagePack decoder.
+        #[derive(Deserialize)]
+        struct Plain {
+            pose: PlainPose,
+        }
+        #[derive(Deserialize)]
+        struct PlainPose {
+            rotation: [f32; 2],
+            translation: [f32; 2],
+        }
+        let plain: Plain = rmp_serde::from_slice(&bytes).unwrap();
+        assert_eq!(plain.pose.rotation, [1.0, 0.0]);
+        assert_eq!(plain.pose.translation, [0.5, -0.25]);
+    }
+
+    #[test]
     fn malformed_and_wrong_version_are_refused() {
         assert!(matches!(
             ObservationMsg::from_bytes(b"\x01\x02garbage"),
@@ -243,7 +341,16 @@ mod tests {
             ticks: 3,
             interventions: 0,
             dropped: 1,
+            stopped_ticks: 2,
+            latency: vec![StageLatency {
+                stage: "policy".into(),
+                count: 3,
+                p50_us: 900.0,
+                p99_us: 2100.0,
+                max_us: 2500.0,
+            }],
         };
         assert!(ObservationMsg::from_bytes(&status.to_bytes()).is_err());
+        assert_eq!(StatusMsg::from_bytes(&status.to_bytes()).unwrap(), status);
     }
 }

@@ -95,12 +95,14 @@ async fn zenoh_figures(dir: &std::path::Path) {
     config.zenoh = ZenohEndpoints {
         listen: vec![endpoint.clone()],
         connect: vec![],
+        low_latency: false,
     };
     let server = PolicyServer::start(config).await.unwrap();
     let client = zenoh::open(
         zenoh_config(&ZenohEndpoints {
             listen: vec![],
             connect: vec![endpoint],
+            low_latency: false,
         })
         .unwrap(),
     )

@@ -13,14 +13,13 @@ mod history;
 mod metrics;
 mod repository;
 mod service;
-pub mod transport;
 
 pub use engine::{BatchInput, BatchOutput, Engine, EngineError};
+pub use hcswarm_transport::{ZenohEndpoints, free_loopback_port, zenoh_config};
 pub use history::ObservationHistory;
 pub use metrics::{DropReason, Metrics};
 pub use repository::{BundleId, IndexEntry, Repository, RepositoryError, RepositoryState};
 pub use service::{ActiveBundle, MAX_BATCH, ServiceShared};
-pub use transport::{ZenohEndpoints, free_loopback_port, zenoh_config};
 
 use admin::AdminState;
 use hcswarm_core::{RobotTopic, SwarmKeys};

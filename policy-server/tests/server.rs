@@ -58,6 +58,7 @@ async fn start_serving(
     config.zenoh = ZenohEndpoints {
         listen: vec![endpoint.clone()],
         connect: vec![],
+        low_latency: false,
     };
     let server = timeout(STEP, PolicyServer::start(config))
         .await
@@ -66,6 +67,7 @@ async fn start_serving(
     let client_config = zenoh_config(&ZenohEndpoints {
         listen: vec![],
         connect: vec![endpoint],
+        low_latency: false,
     })
     .unwrap();
     let client = timeout(STEP, zenoh::open(client_config))

@@ -219,8 +219,8 @@ const FEASIBILITY_TOLERANCE: f64 = 1e-6;
 /// admissible velocity does (the objective's other term changes by at most 10 across the
 /// disc), small enough to keep the problem well conditioned.
 const ESCAPE_WEIGHT: f64 = 1e4;
-/// Escape levels below this count as "no motion increases the violated barriers".
-const MIN_ESCAPE_LEVEL: f64 = 1e-3;
+/// Escape levels below this are solver noise: no motion increases the violated barriers.
+const MIN_ESCAPE_LEVEL: f64 = 1e-7;
 
 /// The QP's answer before it becomes a [`SafetyOutput`].
 struct Solution {
@@ -309,12 +309,12 @@ impl SafetyFilter {
             };
             // The projected points' barrier keeps the bodies apart only while it holds. Inside
             // the pair distance a barrier on the axle centres keeps the bodies from touching
-            // while they separate, and once they are closer than two radii and half the
-            // margin (the projected points may have crossed) it alone separates them. The
+            // while they separate; once the projected points have crossed (each lies beyond
+            // the other, as after a push into contact), it alone separates the bodies. The
             // centre moves with `f (f . u)` (f the heading): this barrier is linear in u too.
             let dc = centre - n.pose.position();
             let dc2 = dc.norm_squared() as f64;
-            let reach = c.body_safety_distance() as f64;
+            let q = n.pose.position() + n.pose.forward() * c.projection_distance_m;
             if dc2 < ds * ds {
                 if dc2 < 1e-12 {
                     return Err(BrakeReason::Overlap(id));
@@ -322,6 +322,7 @@ impl SafetyFilter {
                 let f = input.pose.forward();
                 let along = f.dot(&dc);
                 if along.abs() > 1e-6 {
+                    let reach = c.body_safety_distance() as f64;
                     let rhs = share * gamma * (dc2 - reach * reach);
                     push(
                         &mut self.rows,
@@ -330,11 +331,10 @@ impl SafetyFilter {
                         rhs,
                     );
                 }
-                if dc2 < reach * reach {
+                if (p - q).dot(&dc) < 0.0 {
                     continue;
                 }
             }
-            let q = n.pose.position() + n.pose.forward() * c.projection_distance_m;
             let d = p - q;
             let dist2 = d.norm_squared() as f64;
             // Coinciding projected points have no gradient: separate the bodies instead.

@@ -361,6 +361,27 @@ impl Env {
         for (w, a) in self.wheels.iter_mut().zip(actions) {
             *w = c.calibration.action_to_wheels(*a, c.projection_distance_m);
         }
+        self.advance()
+    }
+
+    /// Advances one control step with wheel speeds (steps/s, one per robot), as a robot's
+    /// runtime sends them; they are saturated to the robots' limit first.
+    pub fn step_wheels(&mut self, wheels: &[WheelSpeeds]) -> StepOutcome {
+        assert_eq!(
+            wheels.len(),
+            self.config.n_agents,
+            "one wheel command per robot"
+        );
+        let calibration = self.config.calibration;
+        for (w, command) in self.wheels.iter_mut().zip(wheels) {
+            *w = calibration.saturate(*command);
+        }
+        self.advance()
+    }
+
+    /// One control step with the wheel speeds in `self.wheels`.
+    fn advance(&mut self) -> StepOutcome {
+        let c = &self.config;
         if c.actuation_noise > 0.0 {
             let sigma = c.actuation_noise;
             for w in &mut self.wheels {
@@ -571,7 +592,8 @@ impl Env {
             if j != agent && (other.position() - here).norm_squared() <= r2 {
                 out.neighbours.push(NeighbourPercept {
                     pose: *other,
-                    velocity: finite_difference(previous, other, dt).velocity,
+                    // The velocity part of a finite difference, without the turn's atan2.
+                    velocity: (other.translation.vector - previous.translation.vector) / dt,
                 });
             }
         }

@@ -213,10 +213,15 @@ impl TeamPolicy for LocalPolicy {
 ///   close in together once they surround it.
 #[derive(Clone, Debug, Default)]
 pub struct OraclePolicy {
-    /// Per robot, the world-frame point it drives to at the end (Rendezvous, Navigation).
+    /// Per robot, the meeting point (Rendezvous).
     goals: Vec<Point>,
     /// Per robot, the gap it passes (Navigation) and how far it got.
     gaps: Vec<(usize, GapPhase)>,
+    /// Per robot, the side of the prey it takes and how far it is from it, radians
+    /// (Predator-Prey, every step).
+    sides: Vec<(f32, f32)>,
+    /// Whether every predator is near its side of the prey.
+    surrounded: bool,
     planned: bool,
 }
 
@@ -269,7 +274,6 @@ impl OraclePolicy {
                     busy[g] += headway;
                     self.gaps[i] = (g, GapPhase::LineUp);
                 }
-                self.goals = vec![target.centre; n];
             }
             Task::PredatorPrey => {}
         }
@@ -315,57 +319,64 @@ impl OraclePolicy {
             }
             Task::PredatorPrey => {
                 let prey = env.prey().expect("predator-prey has a prey");
-                let n = robots.len();
-                if n == 1 {
-                    let lead = ((prey.position - me).norm() / vmax).min(2.0);
-                    return towards(prey.position + prey.velocity * lead, 10.0);
-                }
-                // Predators in the order of their bearing from the prey take evenly spaced
-                // directions, rotated to fit where they are.
-                let bearing = |k: usize| {
-                    let d = robots[k].position() - prey.position;
-                    d.y.atan2(d.x)
-                };
-                let mut order: Vec<usize> = (0..n).collect();
-                order.sort_by(|&x, &y| bearing(x).total_cmp(&bearing(y)));
-                let step = std::f32::consts::TAU / n as f32;
-                let offset = {
-                    let (s, c) = order
-                        .iter()
-                        .enumerate()
-                        .fold((0.0, 0.0), |(s, c), (k, &j)| {
-                            let a = bearing(j) - step * k as f32;
-                            (s + a.sin(), c + a.cos())
-                        });
-                    s.atan2(c)
-                };
-                let rank = order
-                    .iter()
-                    .position(|&j| j == i)
-                    .expect("every robot ranked");
-                let slot_angle = offset + step * rank as f32;
-                let error = (bearing(i) - slot_angle + std::f32::consts::PI)
-                    .rem_euclid(std::f32::consts::TAU)
-                    - std::f32::consts::PI;
-                let surrounded = (0..n).all(|k| {
-                    let r = order.iter().position(|&j| j == k).expect("ranked");
-                    let e = (bearing(k) - (offset + step * r as f32) + std::f32::consts::PI)
-                        .rem_euclid(std::f32::consts::TAU)
-                        - std::f32::consts::PI;
-                    e.abs() < 0.6
-                });
-                let radius = if surrounded || error.abs() < 0.3 {
+                let (slot_angle, error) = self.sides[i];
+                let radius = if self.surrounded || error.abs() < 0.3 {
                     0.0
                 } else {
                     RING
                 };
+                let lead = if robots.len() == 1 {
+                    ((prey.position - me).norm() / vmax).min(2.0)
+                } else {
+                    0.5
+                };
                 let a = env.config().arena_half_extent_m - 0.05;
-                let slot = prey.position + unit_vector(slot_angle) * radius + prey.velocity * 0.5;
-                let slot = Point::new(slot.x.clamp(-a, a), slot.y.clamp(-a, a));
-                towards(slot, 10.0)
+                let slot = prey.position + unit_vector(slot_angle) * radius + prey.velocity * lead;
+                towards(Point::new(slot.x.clamp(-a, a), slot.y.clamp(-a, a)), 10.0)
             }
         }
     }
+
+    /// Predator-Prey: predators in the order of their bearing from the prey take evenly
+    /// spaced sides, rotated to fit where they are; a lone predator just pursues.
+    fn assign_sides(&mut self, env: &Env) {
+        let prey = env.prey().expect("predator-prey has a prey").position;
+        let robots = &env.world().robots;
+        let n = robots.len();
+        let bearings: Vec<f32> = robots
+            .iter()
+            .map(|r| {
+                let d = r.position() - prey;
+                d.y.atan2(d.x)
+            })
+            .collect();
+        let mut order: Vec<usize> = (0..n).collect();
+        order.sort_by(|&x, &y| bearings[x].total_cmp(&bearings[y]));
+        let step = std::f32::consts::TAU / n as f32;
+        let (s, c) = order
+            .iter()
+            .enumerate()
+            .fold((0.0, 0.0), |(s, c), (k, &j)| {
+                let a = bearings[j] - step * k as f32;
+                (s + a.sin(), c + a.cos())
+            });
+        let offset = s.atan2(c);
+        self.sides = vec![(0.0, 0.0); n];
+        for (rank, &j) in order.iter().enumerate() {
+            let slot = offset + step * rank as f32;
+            self.sides[j] = (slot, wrapped(bearings[j] - slot));
+        }
+        self.surrounded = n > 1 && self.sides.iter().all(|(_, e)| e.abs() < 0.6);
+        if n == 1 {
+            self.sides[0] = (bearings[0], 0.0);
+        }
+    }
+}
+
+/// An angle in (-pi, pi].
+fn wrapped(angle: f32) -> f32 {
+    let pi = std::f32::consts::PI;
+    pi - (pi - angle).rem_euclid(std::f32::consts::TAU)
 }
 
 impl TeamPolicy for OraclePolicy {
@@ -375,10 +386,11 @@ impl TeamPolicy for OraclePolicy {
 
     fn act(&mut self, input: &PolicyInput<'_>, actions: &mut [[f32; 2]]) {
         let env = input.env;
-        if !self.planned
-            || self.goals.len() != actions.len() && env.config().task != Task::PredatorPrey
-        {
+        if !self.planned {
             self.plan(env);
+        }
+        if env.config().task == Task::PredatorPrey {
+            self.assign_sides(env);
         }
         let vmax = input.top_speed;
         for (i, action) in actions.iter_mut().enumerate() {

@@ -114,6 +114,12 @@ fn main() {
                 hit += (out.contacts > 0) as u32;
                 brakes += out.brakes;
                 missed = missed.max(out.longest_missed_escape);
+                if out.longest_missed_escape > 20 {
+                    eprintln!(
+                        "{name}: seed {seed} left a robot {} ticks",
+                        out.longest_missed_escape
+                    );
+                }
             }
             println!(
                 "| {name} | {} | {contacts} | {hit}/{runs} | {brakes} | {missed} | {:.1} |",

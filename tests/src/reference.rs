@@ -32,22 +32,19 @@ pub fn barriers(c: &SafetyConfig, input: &SafetyInput<'_>) -> Vec<Barrier> {
     let f = input.pose.forward();
     for n in input.neighbours {
         // Axle centres inside the pair distance: a barrier on them, moving with f (f . u);
-        // closer than `body`, it replaces the projected points' barrier.
+        // once the projected points have crossed, it replaces the projected points' barrier.
         let dc = input.pose.position() - n.pose.position();
+        let d = p - proj(&n.pose);
         if dc.norm() < ds {
             let along = f.dot(&dc);
             if along.abs() > 1e-6 {
-                add(
-                    f * (2.0 * along),
-                    dc.norm_squared() - body * body,
-                    c.cooperative_share,
-                );
+                let h = dc.norm_squared() - body * body;
+                add(f * (2.0 * along), h, c.cooperative_share);
             }
-            if dc.norm() < body {
+            if d.dot(&dc) < 0.0 {
                 continue;
             }
         }
-        let d = p - proj(&n.pose);
         add(d * 2.0, d.norm_squared() - ds * ds, c.cooperative_share);
     }
     let dobj = c.body_radius_m + l + 0.5 * c.margin_m;

@@ -1,31 +1,68 @@
 //! `hcswarm demo`: the demo swarm on the bundled simulator.
 //!
-//! Today the demo drives each task's team with the scripted local policy, filtered by each
-//! robot's safety filter, inside the simulator process, prints steps to complete, and writes
-//! a GIF, a trajectory SVG and a PNG of each task. It grows into the full swarm (simulator node, policy server with the
-//! bundled models, one runtime per robot, all over Zenoh) as those parts land.
+//! By default the whole stack runs, on loopback, in this process: the simulator node
+//! (lock-step, or real time with `--real-time`), a policy server serving the bundled model
+//! for the task, and one runtime per robot with its own safety filter, each with its own
+//! Zenoh session. It prints each episode and a summary (steps to complete, collisions,
+//! filter interventions, per-stage latency), writes a GIF, a trajectory SVG and a PNG of the
+//! first episode, and exits non-zero with the reason when an episode was not completed.
+//!
+//! `--in-process` keeps the single-process run: the scripted local policy through each
+//! robot's filter on every task, no Zenoh.
 
 use super::sim::{BuiltinPolicy, TABLE_HEADER, evaluate, table_row, write_pictures};
-use anyhow::Result;
+use anyhow::{Context, Result, bail};
 use clap::Args;
-use hcswarm_core::Task;
-use hcswarm_sim::TaskConfig;
-use std::path::PathBuf;
+use hcswarm_adapters::{SimAdapter, SimNode, SimNodeConfig, StepMode};
+use hcswarm_core::{
+    EpisodeMsg, RobotTopic, SimStateMsg, StageLatency, StatusMsg, SwarmKeys, Task, WireMessage,
+};
+use hcswarm_policy_server::{PolicyServer, ServerConfig};
+use hcswarm_runtime::{Runtime, RuntimeConfig, RuntimeReport};
+use hcswarm_sim::{Env, Frame, Recording, TaskConfig};
+use hcswarm_transport::{ZenohEndpoints, free_loopback_port, open_session};
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::{Arc, Mutex};
+use std::time::{Duration, Instant};
+use zenoh::Wait;
 
 #[derive(Args, Debug)]
 pub struct DemoArgs {
-    /// Folder for the pictures and `summary.json`.
-    #[arg(long, default_value = "out/demo")]
-    pub out: PathBuf,
-    /// Robots per team.
-    #[arg(long, default_value_t = 5)]
-    pub agents: usize,
-    /// Episodes per task.
-    #[arg(long, default_value_t = 5)]
+    /// Task of the swarm demo.
+    #[arg(long, default_value = "navigation")]
+    pub task: Task,
+    /// Robots in the team [default: as the bundle was trained, 3].
+    #[arg(long)]
+    pub agents: Option<usize>,
+    /// Bundle directory to serve [default: the newest bundled `mappo-TASK-3` in --models].
+    #[arg(long)]
+    pub bundle: Option<PathBuf>,
+    /// Folder of the bundled models.
+    #[arg(long, default_value = "models")]
+    pub models: PathBuf,
+    /// Episodes to run.
+    #[arg(long, default_value_t = 1)]
     pub episodes: usize,
     /// Seed of the first episode.
     #[arg(long, default_value_t = 1)]
     pub seed: u64,
+    /// Step on the wall clock (10 Hz) instead of as fast as lock-step allows.
+    #[arg(long)]
+    pub real_time: bool,
+    /// Longest wait for an action before a robot stops for the tick, ms.
+    #[arg(long, default_value_t = 200)]
+    pub action_deadline_ms: u64,
+    /// The single-process demo instead: the local policy through the filter, every task.
+    #[arg(long)]
+    pub in_process: bool,
+    /// Robots per team of the single-process demo.
+    #[arg(long, default_value_t = 5)]
+    pub in_process_agents: usize,
+    /// Folder for the pictures and `summary.json`.
+    #[arg(long, default_value = "out/demo")]
+    pub out: PathBuf,
     /// Side of the pictures in pixels.
     #[arg(long, default_value_t = 360)]
     pub picture_size: u32,
@@ -33,15 +70,328 @@ pub struct DemoArgs {
 
 pub fn run(args: DemoArgs) -> Result<()> {
     anyhow::ensure!(args.episodes > 0, "--episodes must be at least 1");
+    if args.in_process {
+        return run_in_process(&args);
+    }
+    run_stack(&args)
+}
+
+/// The bundle to serve for `task`: `--bundle`, or the newest version of `mappo-TASK-3`.
+fn pick_bundle(args: &DemoArgs) -> Result<PathBuf> {
+    if let Some(b) = &args.bundle {
+        return Ok(b.clone());
+    }
+    let mut roots = vec![args.models.clone()];
+    // Run from elsewhere than the repository: the models the binary was built with.
+    roots.push(Path::new(env!("CARGO_MANIFEST_DIR")).join("../models"));
+    for root in roots {
+        let dir = root.join(format!("mappo-{}-3", args.task));
+        let Ok(entries) = std::fs::read_dir(&dir) else {
+            continue;
+        };
+        let newest = entries
+            .filter_map(|e| e.ok())
+            .filter_map(|e| {
+                let v: u64 = e.file_name().to_str()?.parse().ok()?;
+                e.path()
+                    .join("manifest.json")
+                    .exists()
+                    .then_some((v, e.path()))
+            })
+            .max_by_key(|(v, _)| *v);
+        if let Some((_, path)) = newest {
+            return Ok(path);
+        }
+    }
+    bail!(
+        "no bundled model for {} in {} (pass --bundle DIR, or --in-process for the scripted demo)",
+        args.task,
+        args.models.display()
+    )
+}
+
+/// Statuses and states the demo watches on the bus.
+#[derive(Default)]
+struct Watch {
+    statuses: BTreeMap<String, StatusMsg>,
+    /// The first episode's states.
+    frames: Vec<SimStateMsg>,
+    episodes: Vec<EpisodeMsg>,
+}
+
+fn run_stack(args: &DemoArgs) -> Result<()> {
+    let bundle = pick_bundle(args)?;
+    let manifest = hcswarm_bundle::read_bundle(&bundle)
+        .with_context(|| format!("reading bundle {}", bundle.display()))?
+        .manifest;
+    if manifest.task != args.task {
+        bail!(
+            "bundle {} was trained on {}, not {}",
+            bundle.display(),
+            manifest.task,
+            args.task
+        );
+    }
+    let agents = args
+        .agents
+        .or_else(|| {
+            manifest
+                .hyperparameters
+                .get("agents")
+                .and_then(|v| v.as_u64())
+                .map(|v| v as usize)
+        })
+        .unwrap_or(3);
+    let task = TaskConfig::new(args.task, agents);
+    let swarm = "demo";
+    let port = free_loopback_port().context("finding a free loopback port")?;
+    let hub = format!("tcp/127.0.0.1:{port}");
+    // Every session listens on a port of its own too: peers learn of each other through the
+    // hub (gossip) and connect directly, as peers do not forward for one another.
+    let client =
+        || ZenohEndpoints::new(&["tcp/127.0.0.1:0".to_owned()], std::slice::from_ref(&hub));
     println!(
-        "hcswarm demo: {} robots per team, the scripted local policy through each robot's safety filter, bundled simulator",
-        args.agents
+        "hcswarm demo: {agents} robots on {}, bundle {}/{} served over Zenoh on {hub}, one runtime and safety filter per robot, {}",
+        args.task,
+        manifest.name,
+        manifest.version,
+        if args.real_time {
+            "real time"
+        } else {
+            "lock-step"
+        }
+    );
+
+    // The policy server listens; everything else connects to it.
+    let repository = tempfile::tempdir().context("creating the policy repository")?;
+    let mut server_config = ServerConfig::new(swarm, repository.path().to_owned(), "demo");
+    server_config.initial_bundle = Some(bundle.clone());
+    server_config.admin_addr = "127.0.0.1:0".parse().expect("an address");
+    server_config.zenoh = ZenohEndpoints::new(std::slice::from_ref(&hub), &[]);
+    let tokio = tokio::runtime::Runtime::new().context("starting the async runtime")?;
+    let server = tokio
+        .block_on(PolicyServer::start(server_config))
+        .context("starting the policy server")?;
+
+    // Watch statuses, states and episode ends.
+    let watch = Arc::new(Mutex::new(Watch::default()));
+    let observer = open_session(&client()).map_err(|e| anyhow::anyhow!("zenoh: {e}"))?;
+    let keys = SwarmKeys::new(swarm)?;
+    let w = watch.clone();
+    let _statuses = observer
+        .declare_subscriber(keys.all_robots(RobotTopic::Status))
+        .callback(move |s| {
+            if let Ok(msg) = StatusMsg::from_bytes(&s.payload().to_bytes()) {
+                w.lock().unwrap().statuses.insert(msg.robot.clone(), msg);
+            }
+        })
+        .wait()
+        .map_err(|e| anyhow::anyhow!("zenoh: {e}"))?;
+    let w = watch.clone();
+    let _states = observer
+        .declare_subscriber(keys.sim("state")?)
+        .callback(move |s| {
+            if let Ok(msg) = SimStateMsg::from_bytes(&s.payload().to_bytes())
+                && msg.episode == 0
+            {
+                w.lock().unwrap().frames.push(msg);
+            }
+        })
+        .wait()
+        .map_err(|e| anyhow::anyhow!("zenoh: {e}"))?;
+    let w = watch.clone();
+    let _episodes = observer
+        .declare_subscriber(keys.sim("episode")?)
+        .callback(move |s| {
+            if let Ok(msg) = EpisodeMsg::from_bytes(&s.payload().to_bytes()) {
+                println!(
+                    "episode {}: {} in {} steps, {} collisions, {} late ticks",
+                    msg.episode,
+                    if msg.success {
+                        "completed"
+                    } else {
+                        "NOT completed"
+                    },
+                    msg.steps,
+                    msg.collisions,
+                    msg.late_ticks
+                );
+                w.lock().unwrap().episodes.push(msg);
+            }
+        })
+        .wait()
+        .map_err(|e| anyhow::anyhow!("zenoh: {e}"))?;
+
+    // One runtime per robot, each on its own thread and Zenoh session.
+    let node_config = {
+        let mut c = SimNodeConfig::new(swarm, task.clone(), client());
+        c.seed = args.seed;
+        c.episodes = Some(args.episodes as u64);
+        c.mode = if args.real_time {
+            StepMode::RealTime
+        } else {
+            StepMode::LockStep {
+                timeout: Duration::from_secs(2),
+            }
+        };
+        c
+    };
+    let stop = Arc::new(AtomicBool::new(false));
+    let mut runtimes = Vec::new();
+    for robot in node_config.robots.clone() {
+        let mut config = RuntimeConfig::new(swarm, &robot, task.clone(), client());
+        config.action_deadline = Duration::from_millis(args.action_deadline_ms);
+        if !args.real_time {
+            // Lock-step: percepts come when the node steps, which waits for every robot.
+            config.sense_timeout = Duration::from_secs(3);
+        }
+        let stop = stop.clone();
+        runtimes.push(std::thread::spawn(move || -> Result<RuntimeReport> {
+            let mut runtime = Runtime::connect(config).context("connecting a runtime")?;
+            let mut adapter = SimAdapter::new(runtime.session(), swarm, &robot)?;
+            Ok(runtime.run(&mut adapter, &stop)?)
+        }));
+    }
+    let started = Instant::now();
+    let node_stop = AtomicBool::new(false);
+    let node = SimNode::run(node_config, &node_stop);
+    let wall = started.elapsed();
+    stop.store(true, Ordering::Relaxed);
+    let mut reports = Vec::new();
+    for r in runtimes {
+        match r.join() {
+            Ok(Ok(report)) => reports.push(report),
+            Ok(Err(e)) => eprintln!("a runtime failed: {e:#}"),
+            Err(_) => eprintln!("a runtime panicked"),
+        }
+    }
+    tokio.block_on(server.shutdown());
+    let node = node.context("running the simulator node")?;
+
+    // Let the last statuses and states arrive.
+    std::thread::sleep(Duration::from_millis(200));
+    let watch = watch.lock().unwrap();
+    let ticks: u64 = reports.iter().map(|r| r.ticks).sum();
+    let interventions: u64 = reports.iter().map(|r| r.interventions).sum();
+    let stopped: u64 = reports.iter().map(|r| r.stopped_ticks).sum();
+    println!();
+    println!(
+        "| episodes | completed | steps to complete (mean) | collisions | late ticks | robot-ticks | filter interventions | stopped robot-ticks | wall time |"
+    );
+    println!("|---|---|---|---|---|---|---|---|---|");
+    let completed = node.episodes.iter().filter(|e| e.success).count();
+    let mean_steps = node.episodes.iter().map(|e| e.steps as f64).sum::<f64>()
+        / node.episodes.len().max(1) as f64;
+    let collisions: u32 = node.episodes.iter().map(|e| e.collisions).sum();
+    println!(
+        "| {} | {completed} | {mean_steps:.1} | {collisions} | {} | {ticks} | {interventions} | {stopped} | {:.1} s |",
+        node.episodes.len(),
+        node.late_ticks,
+        wall.as_secs_f64()
+    );
+    println!();
+    println!("Per-stage latency, p50 / p99 / max (us), over every robot's loop:");
+    for (robot, status) in &watch.statuses {
+        let line: Vec<String> = status
+            .latency
+            .iter()
+            .map(|s: &StageLatency| {
+                format!(
+                    "{} {:.0}/{:.0}/{:.0}",
+                    s.stage, s.p50_us, s.p99_us, s.max_us
+                )
+            })
+            .collect();
+        println!("  {robot}: {}", line.join(", "));
+    }
+
+    std::fs::create_dir_all(&args.out)
+        .with_context(|| format!("creating {}", args.out.display()))?;
+    let mut written = Vec::new();
+    if let Some(recording) = recording_of(&task, args.seed, &watch.frames) {
+        written.extend(write_pictures(
+            &recording,
+            &args.out,
+            &format!("{}-{agents}-stack", args.task),
+            args.picture_size,
+        )?);
+    }
+    let summary = serde_json::json!({
+        "task": args.task,
+        "agents": agents,
+        "bundle": format!("{}/{}", manifest.name, manifest.version),
+        "mode": if args.real_time { "real-time" } else { "lock-step" },
+        "episodes": node.episodes.iter().map(|e| serde_json::json!({
+            "episode": e.episode, "steps": e.steps, "success": e.success,
+            "collisions": e.collisions, "late_ticks": e.late_ticks,
+        })).collect::<Vec<_>>(),
+        "robot_ticks": ticks,
+        "interventions": interventions,
+        "stopped_robot_ticks": stopped,
+        "latency": watch.statuses.iter().map(|(r, s)| (r.clone(), s.latency.clone())).collect::<BTreeMap<_, _>>(),
+        "wall_s": wall.as_secs_f64(),
+    });
+    let path = args.out.join("summary.json");
+    std::fs::write(&path, serde_json::to_string_pretty(&summary)?)?;
+    written.push(path);
+    for p in written {
+        println!("wrote {}", p.display());
+    }
+    if node.episodes.len() < args.episodes {
+        bail!(
+            "only {} of {} episodes ran",
+            node.episodes.len(),
+            args.episodes
+        );
+    }
+    if completed < node.episodes.len() {
+        bail!(
+            "{} of {} episodes were not completed within the episode limit",
+            node.episodes.len() - completed,
+            node.episodes.len()
+        );
+    }
+    Ok(())
+}
+
+/// The first episode as a [`Recording`], from the simulator's published states.
+fn recording_of(task: &TaskConfig, seed: u64, frames: &[SimStateMsg]) -> Option<Recording> {
+    let env = Env::new(task.clone(), seed).ok()?;
+    let mut recording = Recording::new(&env);
+    recording.target = frames.first()?.target;
+    let mut collisions = 0;
+    for s in frames {
+        collisions += s.robot_contacts + s.obstacle_contacts;
+        recording.frames.push(Frame {
+            step: s.step,
+            robots: s.poses.clone(),
+            prey: s.prey,
+            collisions,
+        });
+    }
+    // The start, from the environment the node began with.
+    recording.frames.insert(
+        0,
+        Frame {
+            step: 0,
+            robots: env.world().robots.iter().map(|r| r.pose).collect(),
+            prey: env.prey().map(|p| p.position),
+            collisions: 0,
+        },
+    );
+    Some(recording)
+}
+
+fn run_in_process(args: &DemoArgs) -> Result<()> {
+    let agents = args.in_process_agents;
+    println!(
+        "hcswarm demo --in-process: {agents} robots per team, the scripted local policy through each robot's safety filter, bundled simulator"
     );
     println!("{TABLE_HEADER}");
     let mut summary = Vec::new();
     let mut pictures = Vec::new();
     for task in Task::ALL {
-        let config = TaskConfig::new(task, args.agents);
+        let config = TaskConfig::new(task, agents);
         let evaluation = evaluate(
             config,
             BuiltinPolicy::Local,
@@ -54,7 +404,7 @@ pub fn run(args: DemoArgs) -> Result<()> {
             "{}",
             table_row(
                 task,
-                args.agents,
+                agents,
                 "local + safety",
                 &evaluation.stats,
                 evaluation.filter.as_ref()
@@ -65,11 +415,11 @@ pub fn run(args: DemoArgs) -> Result<()> {
             pictures.extend(write_pictures(
                 &rec,
                 &args.out,
-                &format!("{task}-{}", args.agents),
+                &format!("{task}-{agents}"),
                 args.picture_size,
             )?);
         }
-        summary.push(serde_json::json!({ "task": task, "agents": args.agents, "policy": "local", "safety": true, "stats": stats, "filter": evaluation.filter }));
+        summary.push(serde_json::json!({ "task": task, "agents": agents, "policy": "local", "safety": true, "stats": stats, "filter": evaluation.filter }));
     }
     let path = args.out.join("summary.json");
     std::fs::write(&path, serde_json::to_string_pretty(&summary)?)?;

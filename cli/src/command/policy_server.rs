@@ -46,6 +46,7 @@ pub fn run(args: PolicyServerArgs) -> Result<()> {
     config.zenoh = ZenohEndpoints {
         listen: args.listen,
         connect: args.connect,
+        low_latency: false,
     };
     let runtime = tokio::runtime::Runtime::new().context("starting the async runtime")?;
     runtime.block_on(async move {

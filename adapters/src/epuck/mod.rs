@@ -1,0 +1,3 @@
+//! The E-puck2 over Wi-Fi.
+
+pub mod protocol;

@@ -1,0 +1,65 @@
+//! How hcswarm's runtime reaches a robot, and the simulated world the robots live in.
+//!
+//! - [`RobotAdapter`]: the one trait the runtime drives a robot through: sense, actuate, stop.
+//! - [`SimAdapter`]: a robot of the simulator node, over Zenoh.
+//! - [`SimNode`]: the bundled simulator as a Zenoh node, lock-step or real time.
+//! - [`epuck`]: the E-puck2 Wi-Fi protocol, the hardware adapter over TCP with poses from a
+//!   motion-capture topic, and a protocol-accurate emulator backed by the simulator.
+//!
+//! Architecture invariant: adapters never filter or decide; they move percepts in and wheel
+//! speeds out, and report a lost link as an error so the runtime stops the robot.
+
+pub mod epuck;
+pub mod mocap;
+pub mod sim_adapter;
+pub mod sim_node;
+
+pub use sim_adapter::SimAdapter;
+pub use sim_node::{SimNode, SimNodeConfig, SimNodeReport, StepMode};
+
+use hcswarm_core::{Percept, WheelSpeeds};
+use std::time::Duration;
+
+/// What a robot sensed for one control tick.
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct Sensed {
+    /// What the robot knows in world coordinates (measured poses, neighbours, landmarks).
+    pub percept: Percept,
+    /// Episode of the simulator node (0 on a real robot).
+    pub episode: u64,
+    /// Tick the percept belongs to; the wheel command for it carries the same number.
+    pub seq: u64,
+    /// When it was sensed, nanoseconds since the Unix epoch.
+    pub stamp_ns: u64,
+}
+
+/// Why an adapter could not sense or actuate.
+#[derive(Debug, thiserror::Error)]
+pub enum AdapterError {
+    /// The link to the robot or the simulator is down (the adapter keeps reconnecting).
+    #[error("link lost: {0}")]
+    LinkLost(String),
+    /// Zenoh refused a key, a publisher or a subscriber.
+    #[error("zenoh: {0}")]
+    Zenoh(String),
+    /// The adapter's configuration cannot work.
+    #[error("invalid adapter configuration: {0}")]
+    Config(String),
+}
+
+/// A robot, as the runtime sees it.
+pub trait RobotAdapter: Send {
+    /// The next percept, waiting at most `timeout`; `Ok(None)` when none came (stale sensing).
+    fn sense(&mut self, timeout: Duration) -> Result<Option<Sensed>, AdapterError>;
+
+    /// Sends wheel speeds (steps/s, already saturated) as the answer to `sensed`.
+    fn actuate(&mut self, sensed: &Sensed, wheels: WheelSpeeds) -> Result<(), AdapterError>;
+
+    /// Stops the wheels now, best effort (the runtime calls it on every failure).
+    fn stop(&mut self);
+
+    /// Messages dropped as malformed or of another wire version so far.
+    fn dropped(&self) -> u64 {
+        0
+    }
+}

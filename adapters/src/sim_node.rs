@@ -1,0 +1,303 @@
+//! The bundled simulator as a Zenoh node: what each robot senses goes out, wheel commands
+//! come in, the world advances.
+//!
+//! Per tick t of episode e the node publishes every robot's [`PerceptMsg`] (`seq = t`) on
+//! `hcswarm/<swarm>/robot/<id>/percept`, collects the [`WheelCommandMsg`]s answering it on
+//! `.../wheels`, steps the world and publishes the ground truth ([`SimStateMsg`],
+//! `hcswarm/<swarm>/sim/state`); an episode's end goes out as an [`EpisodeMsg`]
+//! (`hcswarm/<swarm>/sim/episode`).
+//!
+//! - [`StepMode::LockStep`]: tick t advances once every robot's command for t arrived, or
+//!   after a timeout (counted: the late robots hold still for that tick, and the state says
+//!   which). Deterministic for a seed, and as fast as the loop allows.
+//! - [`StepMode::RealTime`]: one tick per control period on the wall clock, with whatever
+//!   commands arrived.
+//!
+//! Before the first tick the node waits until every robot's percept key has a subscriber
+//! (its runtime is listening), so no percept is sent into the void.
+
+use crate::AdapterError;
+use hcswarm_core::{
+    EpisodeMsg, PerceptMsg, RobotTopic, SimStateMsg, SwarmKeys, WIRE_VERSION, WheelCommandMsg,
+    WheelSpeeds, WireMessage,
+};
+use hcswarm_sim::{Env, TaskConfig};
+use hcswarm_transport::{ZenohEndpoints, now_ns, open_session};
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+use std::sync::mpsc;
+use std::time::{Duration, Instant};
+use zenoh::Wait;
+
+/// How the node advances time.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum StepMode {
+    /// Wait for every robot's command, at most `timeout` per tick.
+    LockStep { timeout: Duration },
+    /// One tick per control period of the task.
+    RealTime,
+}
+
+/// Everything a simulator node runs with.
+#[derive(Clone, Debug)]
+pub struct SimNodeConfig {
+    /// Swarm name, the second chunk of every key.
+    pub swarm: String,
+    pub task: TaskConfig,
+    /// Seed of the episodes (episode k starts the same for every policy).
+    pub seed: u64,
+    /// Robot ids, one per robot of the task. By default `robot-0`, `robot-1`, ...
+    pub robots: Vec<String>,
+    pub mode: StepMode,
+    /// Stop after this many episodes (`None`: run until stopped).
+    pub episodes: Option<u64>,
+    /// How long to wait for every runtime to be listening before the first tick.
+    pub ready_timeout: Duration,
+    pub zenoh: ZenohEndpoints,
+}
+
+impl SimNodeConfig {
+    /// Defaults for `task`: robots `robot-0..`, lock-step with a 1 s timeout, 30 s to get ready.
+    pub fn new(swarm: &str, task: TaskConfig, zenoh: ZenohEndpoints) -> Self {
+        Self {
+            swarm: swarm.to_owned(),
+            robots: default_robot_ids(task.n_agents),
+            task,
+            seed: 1,
+            mode: StepMode::LockStep {
+                timeout: Duration::from_secs(1),
+            },
+            episodes: Some(1),
+            ready_timeout: Duration::from_secs(30),
+            zenoh,
+        }
+    }
+}
+
+/// `robot-0` .. `robot-{n-1}`.
+pub fn default_robot_ids(n: usize) -> Vec<String> {
+    (0..n).map(|i| format!("robot-{i}")).collect()
+}
+
+/// What a node run did.
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct SimNodeReport {
+    /// Every finished episode.
+    pub episodes: Vec<EpisodeMsg>,
+    /// Ticks on which some robot's command was late (lock-step) or missing (real time).
+    pub late_ticks: u64,
+    /// Wheel commands dropped as malformed, of another wire version, or for another tick.
+    pub dropped: u64,
+}
+
+/// The simulator node.
+pub struct SimNode;
+
+impl SimNode {
+    /// Runs episodes until `config.episodes` are done or `stop` is set. Blocking: run it on
+    /// a thread of its own.
+    pub fn run(config: SimNodeConfig, stop: &AtomicBool) -> Result<SimNodeReport, AdapterError> {
+        let n = config.task.n_agents;
+        if config.robots.len() != n {
+            return Err(AdapterError::Config(format!(
+                "{} robot ids for a team of {n}",
+                config.robots.len()
+            )));
+        }
+        let keys =
+            SwarmKeys::new(&config.swarm).map_err(|e| AdapterError::Config(e.to_string()))?;
+        let zenoh = |e: zenoh::Error| AdapterError::Zenoh(e.to_string());
+        let session = open_session(&config.zenoh).map_err(zenoh)?;
+        let mut env = Env::new(config.task.clone(), config.seed)
+            .map_err(|e| AdapterError::Config(e.to_string()))?;
+
+        let dropped = Arc::new(AtomicU64::new(0));
+        let (tx, rx) = mpsc::channel::<WheelCommandMsg>();
+        let counter = dropped.clone();
+        let _wheels = session
+            .declare_subscriber(keys.all_robots(RobotTopic::Wheels))
+            .callback(move |sample| {
+                match WheelCommandMsg::from_bytes(&sample.payload().to_bytes()) {
+                    Ok(msg) => {
+                        let _ = tx.send(msg);
+                    }
+                    Err(_) => {
+                        counter.fetch_add(1, Ordering::Relaxed);
+                    }
+                }
+            })
+            .wait()
+            .map_err(zenoh)?;
+        let mut percepts = Vec::with_capacity(n);
+        for id in &config.robots {
+            let key = keys
+                .robot(id, RobotTopic::Percept)
+                .map_err(|e| AdapterError::Config(e.to_string()))?;
+            percepts.push(
+                session
+                    .declare_publisher(key)
+                    .congestion_control(zenoh::qos::CongestionControl::Block)
+                    .express(true)
+                    .wait()
+                    .map_err(zenoh)?,
+            );
+        }
+        let state_key = keys
+            .sim("state")
+            .map_err(|e| AdapterError::Config(e.to_string()))?;
+        let episode_key = keys
+            .sim("episode")
+            .map_err(|e| AdapterError::Config(e.to_string()))?;
+
+        // Every runtime must be listening before the first percept goes out.
+        let ready_deadline = Instant::now() + config.ready_timeout;
+        loop {
+            if stop.load(Ordering::Relaxed) {
+                return Ok(SimNodeReport::default());
+            }
+            let mut missing = Vec::new();
+            for (publisher, id) in percepts.iter().zip(&config.robots) {
+                if !publisher
+                    .matching_status()
+                    .wait()
+                    .map_err(zenoh)?
+                    .matching()
+                {
+                    missing.push(id.as_str());
+                }
+            }
+            if missing.is_empty() {
+                break;
+            }
+            if Instant::now() >= ready_deadline {
+                return Err(AdapterError::LinkLost(format!(
+                    "no runtime listens for robots {missing:?} after {:?}",
+                    config.ready_timeout
+                )));
+            }
+            std::thread::sleep(Duration::from_millis(20));
+        }
+
+        let index_of = |robot: &str| config.robots.iter().position(|r| r == robot);
+        let period = Duration::from_secs_f32(config.task.control_period_s);
+        let mut report = SimNodeReport::default();
+        let mut episode = 0u64;
+        let mut late_in_episode = 0u32;
+        let mut wheels = vec![WheelSpeeds::STOP; n];
+        let mut got = vec![false; n];
+        let mut percept = hcswarm_core::Percept::default();
+        let mut next_tick = Instant::now();
+        loop {
+            if stop.load(Ordering::Relaxed) {
+                break;
+            }
+            let tick = env.episode_step() as u64;
+            let stamp = now_ns();
+            for (i, publisher) in percepts.iter().enumerate() {
+                env.percept_into(i, &mut percept);
+                let msg = PerceptMsg {
+                    wire: WIRE_VERSION,
+                    robot: config.robots[i].clone(),
+                    episode,
+                    seq: tick,
+                    stamp_ns: stamp,
+                    percept: percept.clone(),
+                };
+                publisher.put(msg.to_bytes()).wait().map_err(zenoh)?;
+            }
+            got.fill(false);
+            wheels.fill(WheelSpeeds::STOP);
+            let deadline = match config.mode {
+                StepMode::LockStep { timeout } => Instant::now() + timeout,
+                StepMode::RealTime => {
+                    next_tick += period;
+                    next_tick
+                }
+            };
+            while got.iter().any(|g| !g) {
+                let left = deadline.saturating_duration_since(Instant::now());
+                if left.is_zero() {
+                    break;
+                }
+                match rx.recv_timeout(left) {
+                    Ok(msg) => match index_of(&msg.robot) {
+                        Some(i) if msg.episode == episode && msg.seq == tick => {
+                            wheels[i] = msg.wheels;
+                            got[i] = true;
+                        }
+                        // Late answers to an earlier tick, or robots of another team.
+                        _ => report.dropped += 1,
+                    },
+                    Err(mpsc::RecvTimeoutError::Timeout) => break,
+                    Err(mpsc::RecvTimeoutError::Disconnected) => {
+                        return Err(AdapterError::LinkLost("zenoh session closed".into()));
+                    }
+                }
+            }
+            if config.mode == StepMode::RealTime {
+                // Commands that came early for this tick are used; the tick waits its period.
+                std::thread::sleep(deadline.saturating_duration_since(Instant::now()));
+            }
+            let late: Vec<String> = got
+                .iter()
+                .zip(&config.robots)
+                .filter(|(g, _)| !**g)
+                .map(|(_, r)| r.clone())
+                .collect();
+            if !late.is_empty() {
+                report.late_ticks += 1;
+                late_in_episode += 1;
+            }
+            let outcome = env.step_wheels(&wheels);
+            let world = env.world();
+            let state = SimStateMsg {
+                wire: WIRE_VERSION,
+                episode,
+                step: outcome.episode_step,
+                stamp_ns: now_ns(),
+                robots: config.robots.clone(),
+                poses: world.robots.iter().map(|r| r.pose).collect(),
+                prey: env.prey().map(|p| p.position),
+                target: env.target(),
+                robot_contacts: outcome.contacts.robot_robot,
+                obstacle_contacts: outcome.contacts.robot_obstacle,
+                late_robots: late,
+            };
+            session
+                .put(&state_key, state.to_bytes())
+                .wait()
+                .map_err(zenoh)?;
+            if outcome.terminated || outcome.truncated {
+                let end = EpisodeMsg {
+                    wire: WIRE_VERSION,
+                    episode,
+                    steps: outcome.episode_step,
+                    success: outcome.terminated,
+                    collisions: env.episode_collisions(),
+                    late_ticks: late_in_episode,
+                };
+                session
+                    .put(&episode_key, end.to_bytes())
+                    .congestion_control(zenoh::qos::CongestionControl::Block)
+                    .wait()
+                    .map_err(zenoh)?;
+                tracing::info!(
+                    episode,
+                    steps = end.steps,
+                    success = end.success,
+                    collisions = end.collisions,
+                    "episode finished"
+                );
+                report.episodes.push(end);
+                episode += 1;
+                late_in_episode = 0;
+                env.reset();
+                if config.episodes.is_some_and(|e| episode >= e) {
+                    break;
+                }
+            }
+        }
+        report.dropped += dropped.load(Ordering::Relaxed);
+        Ok(report)
+    }
+}

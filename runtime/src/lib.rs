@@ -1,0 +1,403 @@
+//! One robot's runtime: the control loop that closes the loop over Zenoh.
+//!
+//! Every tick: sense (through a [`RobotAdapter`]) -> encode (core's one encoder) -> publish
+//! the [`ObservationMsg`] -> take the [`ActionMsg`] answering it within a deadline -> the
+//! robot's own [`SafetyFilter`] -> wheel speeds out through the adapter -> status.
+//!
+//! It fails safe: no fresh sensing, no action in time (a dead or slow policy server), a lost
+//! adapter link or a malformed message never drives the robot blind; the wheels get zero
+//! speeds on that very tick and [`StatusMsg`] says why. It resumes by itself on the first
+//! tick the cause is gone. Each stage's latency goes into an HDR histogram, summarised in
+//! every status.
+//!
+//! ```no_run
+//! use hcswarm_adapters::SimAdapter;
+//! use hcswarm_runtime::{Runtime, RuntimeConfig};
+//! use hcswarm_sim::TaskConfig;
+//! use hcswarm_transport::ZenohEndpoints;
+//! use std::sync::atomic::AtomicBool;
+//!
+//! let task = TaskConfig::new(hcswarm_core::Task::Navigation, 3);
+//! let zenoh = ZenohEndpoints::new(&[], &["tcp/127.0.0.1:7447".into()]);
+//! let mut runtime = Runtime::connect(RuntimeConfig::new("lab", "robot-0", task, zenoh)).unwrap();
+//! let mut robot = SimAdapter::new(runtime.session(), "lab", "robot-0").unwrap();
+//! let report = runtime.run(&mut robot, &AtomicBool::new(false)).unwrap();
+//! println!("{} ticks, {} stopped", report.ticks, report.stopped_ticks);
+//! ```
+
+mod latency;
+
+pub use latency::{Latencies, Stage};
+
+use hcswarm_adapters::{RobotAdapter, Sensed};
+use hcswarm_core::{
+    ActionMsg, NeighbourPercept, OBSERVATION_LAYOUT_VERSION, ObservationMsg, Obstacle, RobotMode,
+    RobotTopic, StatusMsg, SwarmKeys, WIRE_VERSION, WheelSpeeds, WireError, WireMessage,
+    encode_observation, observation_size,
+};
+use hcswarm_safety::{Arena, NeighbourState, SafetyConfig, SafetyFilter, SafetyInput};
+use hcswarm_sim::{TaskConfig, navigation_obstacles, safety_config};
+use hcswarm_transport::{ZenohEndpoints, now_ns, open_session};
+use serde::{Deserialize, Serialize};
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+use std::sync::mpsc;
+use std::time::{Duration, Instant};
+use zenoh::Wait;
+use zenoh::pubsub::{Publisher, Subscriber};
+
+/// Everything one runtime runs with. [`RuntimeConfig::new`] gives the defaults.
+#[derive(Clone, Debug, Serialize, Deserialize)]
+pub struct RuntimeConfig {
+    /// Swarm name, the second chunk of every key.
+    pub swarm: String,
+    /// This robot's id.
+    pub robot: String,
+    /// The task: the encoder's scales, the arena and obstacles the filter keeps clear of.
+    pub task: TaskConfig,
+    /// How long to wait for the action answering an observation before stopping the robot
+    /// for the tick. By default half the task's control period (50 ms at 10 Hz).
+    pub action_deadline: Duration,
+    /// No percept for this long stops the robot. By default three control periods.
+    pub sense_timeout: Duration,
+    /// The robot's safety filter. By default the filter's defaults for the task's robots.
+    pub safety: SafetyConfig,
+    /// Status is published this often (and on every change of mode). By default 1 s.
+    pub status_period: Duration,
+    /// How long [`Runtime::connect`] waits for a policy server to listen. By default 30 s.
+    pub policy_timeout: Duration,
+    pub zenoh: ZenohEndpoints,
+}
+
+impl RuntimeConfig {
+    /// The defaults for robot `robot` of `swarm` on `task`.
+    pub fn new(swarm: &str, robot: &str, task: TaskConfig, zenoh: ZenohEndpoints) -> Self {
+        let period = Duration::from_secs_f32(task.control_period_s);
+        Self {
+            swarm: swarm.to_owned(),
+            robot: robot.to_owned(),
+            action_deadline: period / 2,
+            sense_timeout: period * 3,
+            safety: safety_config(&task),
+            status_period: Duration::from_secs(1),
+            policy_timeout: Duration::from_secs(30),
+            task,
+            zenoh,
+        }
+    }
+}
+
+/// Why the runtime could not start or go on.
+#[derive(Debug, thiserror::Error)]
+pub enum RuntimeError {
+    #[error("invalid runtime configuration: {0}")]
+    Config(String),
+    #[error("zenoh: {0}")]
+    Zenoh(String),
+    #[error("no policy server listens for {robot}'s observations after {waited:?}")]
+    NoPolicyServer { robot: String, waited: Duration },
+}
+
+/// What a run did.
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct RuntimeReport {
+    /// Ticks run (percepts acted on).
+    pub ticks: u64,
+    /// Ticks on which the robot was stopped, by this runtime's choice.
+    pub stopped_ticks: u64,
+    /// Ticks on which the filter changed the policy's command.
+    pub interventions: u64,
+    /// Actions that came after their deadline, for an earlier tick.
+    pub late_actions: u64,
+    /// Messages dropped as malformed or of another wire version (actions and percepts).
+    pub dropped: u64,
+}
+
+/// A robot's runtime, connected to its swarm.
+pub struct Runtime {
+    config: RuntimeConfig,
+    session: zenoh::Session,
+    observations: Publisher<'static>,
+    status: Publisher<'static>,
+    actions: mpsc::Receiver<ActionMsg>,
+    dropped_actions: Arc<AtomicU64>,
+    filter: SafetyFilter,
+    obstacles: Vec<Obstacle>,
+    latencies: Latencies,
+    report: RuntimeReport,
+    _action_subscriber: Subscriber<()>,
+}
+
+impl Runtime {
+    /// Opens the Zenoh session, declares the robot's keys and waits until a policy server
+    /// listens for its observations.
+    pub fn connect(config: RuntimeConfig) -> Result<Self, RuntimeError> {
+        config.safety.validate().map_err(RuntimeError::Config)?;
+        config
+            .task
+            .validate()
+            .map_err(|e| RuntimeError::Config(e.to_string()))?;
+        let keys =
+            SwarmKeys::new(&config.swarm).map_err(|e| RuntimeError::Config(e.to_string()))?;
+        let key = |topic| {
+            keys.robot(&config.robot, topic)
+                .map_err(|e| RuntimeError::Config(e.to_string()))
+        };
+        let zenoh = |e: zenoh::Error| RuntimeError::Zenoh(e.to_string());
+        let session = open_session(&config.zenoh).map_err(zenoh)?;
+        let observations = session
+            .declare_publisher(key(RobotTopic::Obs)?)
+            .congestion_control(zenoh::qos::CongestionControl::Block)
+            .express(true)
+            .wait()
+            .map_err(zenoh)?;
+        let status = session
+            .declare_publisher(key(RobotTopic::Status)?)
+            .wait()
+            .map_err(zenoh)?;
+        let (tx, actions) = mpsc::channel();
+        let dropped_actions = Arc::new(AtomicU64::new(0));
+        let counter = dropped_actions.clone();
+        let robot = config.robot.clone();
+        let action_subscriber = session
+            .declare_subscriber(key(RobotTopic::Action)?)
+            .callback(
+                move |sample| match ActionMsg::from_bytes(&sample.payload().to_bytes()) {
+                    Ok(msg) if msg.robot == robot => {
+                        let _ = tx.send(msg);
+                    }
+                    Ok(_) | Err(WireError::Malformed { .. }) | Err(WireError::Version { .. }) => {
+                        counter.fetch_add(1, Ordering::Relaxed);
+                    }
+                },
+            )
+            .wait()
+            .map_err(zenoh)?;
+        let waited = Instant::now();
+        while !observations
+            .matching_status()
+            .wait()
+            .map_err(zenoh)?
+            .matching()
+        {
+            if waited.elapsed() >= config.policy_timeout {
+                return Err(RuntimeError::NoPolicyServer {
+                    robot: config.robot.clone(),
+                    waited: config.policy_timeout,
+                });
+            }
+            std::thread::sleep(Duration::from_millis(20));
+        }
+        let obstacles = match config.task.task {
+            hcswarm_core::Task::Navigation => {
+                navigation_obstacles(config.task.arena_half_extent_m).to_vec()
+            }
+            _ => Vec::new(),
+        };
+        Ok(Self {
+            filter: SafetyFilter::new(config.safety.clone()),
+            obstacles,
+            config,
+            session,
+            observations,
+            status,
+            actions,
+            dropped_actions,
+            latencies: Latencies::new(),
+            report: RuntimeReport::default(),
+            _action_subscriber: action_subscriber,
+        })
+    }
+
+    /// The Zenoh session, for adapters that talk over it.
+    pub fn session(&self) -> &zenoh::Session {
+        &self.session
+    }
+
+    /// The latency histograms so far.
+    pub fn latencies(&self) -> &Latencies {
+        &self.latencies
+    }
+
+    /// Runs the control loop until `stop` is set.
+    pub fn run(
+        &mut self,
+        robot: &mut dyn RobotAdapter,
+        stop: &AtomicBool,
+    ) -> Result<RuntimeReport, RuntimeError> {
+        let mut reason: Option<String> = None;
+        let mut last_status: Option<Instant> = None;
+        let mut obs = vec![0.0; observation_size(self.config.task.task)];
+        while !stop.load(Ordering::Relaxed) {
+            let sensed = robot.sense(self.config.sense_timeout);
+            if stop.load(Ordering::Relaxed) {
+                break;
+            }
+            let cause = match sensed {
+                Err(e) => {
+                    robot.stop();
+                    Some(format!("adapter: {e}"))
+                }
+                Ok(None) => {
+                    robot.stop();
+                    Some("no fresh sensing".to_owned())
+                }
+                Ok(Some(sensed)) => self.tick(robot, &sensed, &mut obs),
+            };
+            if matches!(cause.as_deref(), Some(c) if c.starts_with("adapter")) {
+                // A lost link: do not spin while the adapter reconnects.
+                std::thread::sleep(self.config.sense_timeout / 3);
+            }
+            let changed = cause != reason;
+            if changed {
+                match &cause {
+                    Some(c) => tracing::warn!(robot = %self.config.robot, "stopped: {c}"),
+                    None => tracing::info!(robot = %self.config.robot, "running"),
+                }
+            }
+            reason = cause;
+            if changed || last_status.is_none_or(|t| t.elapsed() >= self.config.status_period) {
+                self.publish_status(&reason, robot.dropped());
+                last_status = Some(Instant::now());
+            }
+        }
+        robot.stop();
+        self.report.dropped = self.dropped_actions.load(Ordering::Relaxed) + robot.dropped();
+        Ok(self.report.clone())
+    }
+
+    /// One control tick on a fresh percept; the reason the robot is stopped, if it is.
+    fn tick(
+        &mut self,
+        robot: &mut dyn RobotAdapter,
+        sensed: &Sensed,
+        obs: &mut [f32],
+    ) -> Option<String> {
+        let started = Instant::now();
+        self.report.ticks += 1;
+        self.latencies
+            .record_ns(Stage::Sense, now_ns().saturating_sub(sensed.stamp_ns));
+        let task = &self.config.task;
+        encode_observation(task.task, &task.encoder(), &sensed.percept, obs)
+            .expect("buffer sized from the layout");
+        let msg = ObservationMsg {
+            wire: WIRE_VERSION,
+            robot: self.config.robot.clone(),
+            episode: sensed.episode,
+            seq: sensed.seq,
+            stamp_ns: now_ns(),
+            task: task.task,
+            layout: OBSERVATION_LAYOUT_VERSION,
+            obs: obs.to_vec(),
+        };
+        let published = Instant::now();
+        let mut cause = None;
+        if let Err(e) = self.observations.put(msg.to_bytes()).wait() {
+            cause = Some(format!("cannot publish the observation: {e}"));
+        }
+        let action = if cause.is_none() {
+            self.await_action(sensed, published + self.config.action_deadline)
+        } else {
+            None
+        };
+        let wheels = match action {
+            Some(action) => {
+                self.latencies.record(Stage::Policy, published.elapsed());
+                let filtered = Instant::now();
+                let wheels = self.filtered_wheels(sensed, action.action);
+                self.latencies.record(Stage::Filter, filtered.elapsed());
+                wheels
+            }
+            None => {
+                cause.get_or_insert_with(|| {
+                    format!(
+                        "no action within {} ms",
+                        self.config.action_deadline.as_millis()
+                    )
+                });
+                WheelSpeeds::STOP
+            }
+        };
+        let actuated = Instant::now();
+        if let Err(e) = robot.actuate(sensed, wheels) {
+            robot.stop();
+            cause = Some(format!("adapter: {e}"));
+        }
+        self.latencies.record(Stage::Actuate, actuated.elapsed());
+        self.latencies.record(Stage::Loop, started.elapsed());
+        self.latencies
+            .record_ns(Stage::Total, now_ns().saturating_sub(sensed.stamp_ns));
+        if cause.is_some() {
+            self.report.stopped_ticks += 1;
+        }
+        cause
+    }
+
+    /// The action answering `sensed`, waiting until `deadline`; answers to earlier ticks are
+    /// discarded and counted.
+    fn await_action(&mut self, sensed: &Sensed, deadline: Instant) -> Option<ActionMsg> {
+        loop {
+            let left = deadline.saturating_duration_since(Instant::now());
+            let msg = if left.is_zero() {
+                self.actions.try_recv().ok()?
+            } else {
+                self.actions.recv_timeout(left).ok()?
+            };
+            if msg.episode == sensed.episode && msg.seq == sensed.seq {
+                return Some(msg);
+            }
+            self.report.late_actions += 1;
+        }
+    }
+
+    /// The filter's wheel speeds for the policy's `action` on `sensed`.
+    fn filtered_wheels(&mut self, sensed: &Sensed, action: [f32; 2]) -> WheelSpeeds {
+        let p = &sensed.percept;
+        let c = &self.config.task;
+        let top_speed = c.calibration.top_speed();
+        let clamp = |a: f32| {
+            if a.is_finite() {
+                a.clamp(-1.0, 1.0)
+            } else {
+                0.0
+            }
+        };
+        let body = hcswarm_core::Vec2::new(clamp(action[0]), clamp(action[1])) * top_speed;
+        let neighbours: Vec<NeighbourState> = p
+            .neighbours
+            .iter()
+            .map(|n: &NeighbourPercept| NeighbourState::cooperative(n.pose))
+            .collect();
+        let out = self.filter.filter(&SafetyInput {
+            pose: p.pose,
+            nominal: p.pose.transform_vector(&body),
+            neighbours: &neighbours,
+            obstacles: &self.obstacles,
+            arena: Some(Arena::square(c.arena_half_extent_m)),
+        });
+        self.report.interventions += out.intervened as u64;
+        out.wheels(&p.pose, c.projection_distance_m, &c.calibration)
+    }
+
+    fn publish_status(&self, reason: &Option<String>, adapter_dropped: u64) {
+        let msg = StatusMsg {
+            wire: WIRE_VERSION,
+            robot: self.config.robot.clone(),
+            stamp_ns: now_ns(),
+            mode: if reason.is_some() {
+                RobotMode::Stopped
+            } else {
+                RobotMode::Running
+            },
+            reason: reason.clone(),
+            ticks: self.report.ticks,
+            interventions: self.report.interventions,
+            dropped: self.dropped_actions.load(Ordering::Relaxed) + adapter_dropped,
+            stopped_ticks: self.report.stopped_ticks,
+            latency: self.latencies.summary(),
+        };
+        if let Err(e) = self.status.put(msg.to_bytes()).wait() {
+            tracing::warn!("publishing the status failed: {e}");
+        }
+    }
+}

@@ -1,0 +1,76 @@
+//! Zenoh session settings shared by hcswarm's processes: the simulator node, the policy
+//! server and every robot's runtime open their sessions through [`zenoh_config`].
+//!
+//! Sessions run in peer mode with multicast scouting off, on the endpoints given, so tests
+//! and demos only ever talk over loopback; [`ZenohEndpoints::low_latency`] switches on
+//! Zenoh's low-latency unicast transport (QoS off), which every peer of a swarm must then use.
+
+use serde::{Deserialize, Serialize};
+
+/// Where a Zenoh session listens and what it connects to.
+///
+/// Sessions run in peer mode with multicast scouting off, so they only ever talk to the
+/// endpoints named here (and peers those introduce).
+#[derive(Clone, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+pub struct ZenohEndpoints {
+    /// Endpoints to listen on, e.g. `tcp/127.0.0.1:7447`.
+    pub listen: Vec<String>,
+    /// Endpoints to connect to.
+    pub connect: Vec<String>,
+    /// Zenoh's low-latency unicast transport, with QoS off. Every session of a swarm must
+    /// agree on it. By default off.
+    #[serde(default)]
+    pub low_latency: bool,
+}
+
+impl ZenohEndpoints {
+    /// Listen on `listen`, connect to `connect`.
+    pub fn new(listen: &[String], connect: &[String]) -> Self {
+        Self {
+            listen: listen.to_vec(),
+            connect: connect.to_vec(),
+            low_latency: false,
+        }
+    }
+}
+
+/// A Zenoh configuration for `endpoints`.
+pub fn zenoh_config(endpoints: &ZenohEndpoints) -> zenoh::Result<zenoh::Config> {
+    let mut config = zenoh::Config::default();
+    config.insert_json5("mode", "\"peer\"")?;
+    config.insert_json5("scouting/multicast/enabled", "false")?;
+    config.insert_json5(
+        "listen/endpoints",
+        &serde_json::to_string(&endpoints.listen)?,
+    )?;
+    config.insert_json5(
+        "connect/endpoints",
+        &serde_json::to_string(&endpoints.connect)?,
+    )?;
+    if endpoints.low_latency {
+        config.insert_json5("transport/unicast/lowlatency", "true")?;
+        config.insert_json5("transport/unicast/qos/enabled", "false")?;
+    }
+    Ok(config)
+}
+
+/// Opens a Zenoh session for `endpoints`.
+pub fn open_session(endpoints: &ZenohEndpoints) -> zenoh::Result<zenoh::Session> {
+    use zenoh::Wait;
+    zenoh::open(zenoh_config(endpoints)?).wait()
+}
+
+/// Nanoseconds since the Unix epoch, the stamp every wire message carries.
+pub fn now_ns() -> u64 {
+    std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map(|d| d.as_nanos() as u64)
+        .unwrap_or(0)
+}
+
+/// A free TCP port on 127.0.0.1, for tests and examples that need a known Zenoh endpoint.
+pub fn free_loopback_port() -> std::io::Result<u16> {
+    Ok(std::net::TcpListener::bind("127.0.0.1:0")?
+        .local_addr()?
+        .port())
+}

@@ -2,3 +2,4 @@
 
 mod safety_closed_loop;
 mod safety_properties;
+mod swarm;

@@ -51,9 +51,10 @@ pub struct DemoArgs {
     /// Step on the wall clock (10 Hz) instead of as fast as lock-step allows.
     #[arg(long)]
     pub real_time: bool,
-    /// Longest wait for an action before a robot stops for the tick, ms.
-    #[arg(long, default_value_t = 200)]
-    pub action_deadline_ms: u64,
+    /// Longest wait for an action before a robot stops for the tick, ms [default: 1000 in
+    /// lock-step, where nothing else waits; 50 in real time, half the control period].
+    #[arg(long)]
+    pub action_deadline_ms: Option<u64>,
     /// The single-process demo instead: the local policy through the filter, every task.
     #[arg(long)]
     pub in_process: bool,
@@ -240,7 +241,9 @@ fn run_stack(args: &DemoArgs) -> Result<()> {
     let mut runtimes = Vec::new();
     for robot in node_config.robots.clone() {
         let mut config = RuntimeConfig::new(swarm, &robot, task.clone(), client());
-        config.action_deadline = Duration::from_millis(args.action_deadline_ms);
+        let default_deadline = if args.real_time { 50 } else { 1000 };
+        config.action_deadline =
+            Duration::from_millis(args.action_deadline_ms.unwrap_or(default_deadline));
         if !args.real_time {
             // Lock-step: percepts come when the node steps, which waits for every robot.
             config.sense_timeout = Duration::from_secs(3);

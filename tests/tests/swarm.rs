@@ -1,0 +1,279 @@
+//! The whole stack on loopback, each part with its own Zenoh session: a hub session the
+//! others connect to, a policy server with the bundled Navigation model, the simulator node
+//! (lock-step) and one runtime per robot. Faults injected while robots drive: the policy
+//! server dies and comes back, a bundle is swapped, malformed messages arrive.
+
+use hcswarm_adapters::{SimAdapter, SimNode, SimNodeConfig, SimNodeReport, StepMode};
+use hcswarm_core::{
+    ActionMsg, RobotTopic, SwarmKeys, Task, WheelCommandMsg, WheelSpeeds, WireMessage,
+};
+use hcswarm_policy_server::{PolicyServer, ServerConfig};
+use hcswarm_runtime::{Runtime, RuntimeConfig, RuntimeReport};
+use hcswarm_sim::TaskConfig;
+use hcswarm_transport::{ZenohEndpoints, free_loopback_port, open_session};
+use std::path::{Path, PathBuf};
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::{Arc, Mutex};
+use std::thread::JoinHandle;
+use std::time::{Duration, Instant};
+use zenoh::Wait;
+
+const SWARM: &str = "e2e";
+const TOKEN: &str = "secret";
+
+fn bundle_dir() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("../models/mappo-navigation-3/2")
+}
+
+/// Every wheel command and action seen on the bus.
+#[derive(Default)]
+struct Bus {
+    wheels: Vec<WheelCommandMsg>,
+    actions: Vec<ActionMsg>,
+}
+
+struct Swarm {
+    hub_endpoint: String,
+    /// Every other session connects here, so its puts reach every subscriber directly.
+    hub: zenoh::Session,
+    bus: Arc<Mutex<Bus>>,
+    _subscribers: Vec<zenoh::pubsub::Subscriber<()>>,
+    tokio: tokio::runtime::Runtime,
+    server: Option<PolicyServer>,
+    repository: tempfile::TempDir,
+    stop: Arc<AtomicBool>,
+    runtimes: Vec<JoinHandle<RuntimeReport>>,
+    node: Option<JoinHandle<SimNodeReport>>,
+}
+
+impl Swarm {
+    fn peer(&self) -> ZenohEndpoints {
+        ZenohEndpoints::new(
+            &["tcp/127.0.0.1:0".into()],
+            std::slice::from_ref(&self.hub_endpoint),
+        )
+    }
+
+    /// Hub, bus log and policy server; then runtimes and the node for one episode.
+    fn start(seed: u64) -> Self {
+        let port = free_loopback_port().unwrap();
+        let hub_endpoint = format!("tcp/127.0.0.1:{port}");
+        let hub = open_session(&ZenohEndpoints::new(
+            std::slice::from_ref(&hub_endpoint),
+            &[],
+        ))
+        .unwrap();
+        let keys = SwarmKeys::new(SWARM).unwrap();
+        let bus = Arc::new(Mutex::new(Bus::default()));
+        let b = bus.clone();
+        let wheels = hub
+            .declare_subscriber(keys.all_robots(RobotTopic::Wheels))
+            .callback(move |s| {
+                if let Ok(m) = WheelCommandMsg::from_bytes(&s.payload().to_bytes()) {
+                    b.lock().unwrap().wheels.push(m);
+                }
+            })
+            .wait()
+            .unwrap();
+        let b = bus.clone();
+        let actions = hub
+            .declare_subscriber(keys.all_robots(RobotTopic::Action))
+            .callback(move |s| {
+                if let Ok(m) = ActionMsg::from_bytes(&s.payload().to_bytes()) {
+                    b.lock().unwrap().actions.push(m);
+                }
+            })
+            .wait()
+            .unwrap();
+        let mut swarm = Self {
+            hub_endpoint,
+            hub,
+            bus,
+            _subscribers: vec![wheels, actions],
+            tokio: tokio::runtime::Runtime::new().unwrap(),
+            server: None,
+            repository: tempfile::tempdir().unwrap(),
+            stop: Arc::new(AtomicBool::new(false)),
+            runtimes: Vec::new(),
+            node: None,
+        };
+        swarm.start_server();
+        let task = TaskConfig::new(Task::Navigation, 3);
+        let mut node = SimNodeConfig::new(SWARM, task.clone(), swarm.peer());
+        node.seed = seed;
+        node.mode = StepMode::LockStep {
+            timeout: Duration::from_secs(2),
+        };
+        for robot in node.robots.clone() {
+            let mut config = RuntimeConfig::new(SWARM, &robot, task.clone(), swarm.peer());
+            config.action_deadline = Duration::from_millis(150);
+            config.sense_timeout = Duration::from_secs(3);
+            let stop = swarm.stop.clone();
+            swarm.runtimes.push(std::thread::spawn(move || {
+                let mut runtime = Runtime::connect(config).unwrap();
+                let mut adapter = SimAdapter::new(runtime.session(), SWARM, &robot).unwrap();
+                runtime.run(&mut adapter, &stop).unwrap()
+            }));
+        }
+        let never = Arc::new(AtomicBool::new(false));
+        swarm.node = Some(std::thread::spawn(move || {
+            SimNode::run(node, &never).unwrap()
+        }));
+        swarm
+    }
+
+    fn start_server(&mut self) {
+        let mut config = ServerConfig::new(SWARM, self.repository.path().to_owned(), TOKEN);
+        config.initial_bundle = Some(bundle_dir());
+        config.admin_addr = "127.0.0.1:0".parse().unwrap();
+        config.zenoh = self.peer();
+        self.server = Some(self.tokio.block_on(PolicyServer::start(config)).unwrap());
+    }
+
+    fn kill_server(&mut self) {
+        let server = self.server.take().expect("a running server");
+        self.tokio.block_on(server.shutdown());
+    }
+
+    /// The highest tick any wheel command answered so far.
+    fn tick(&self) -> u64 {
+        self.bus
+            .lock()
+            .unwrap()
+            .wheels
+            .iter()
+            .map(|w| w.seq)
+            .max()
+            .unwrap_or(0)
+    }
+
+    fn wait_for_tick(&self, tick: u64) {
+        let deadline = Instant::now() + Duration::from_secs(60);
+        while self.tick() < tick {
+            assert!(
+                Instant::now() < deadline,
+                "the swarm stalled before tick {tick}"
+            );
+            std::thread::sleep(Duration::from_millis(5));
+        }
+    }
+
+    /// Waits for the episode's end; the node's report and every runtime's.
+    fn finish(mut self) -> (SimNodeReport, Vec<RuntimeReport>, Bus) {
+        let node = self.node.take().unwrap().join().unwrap();
+        self.stop.store(true, Ordering::Relaxed);
+        let reports = self.runtimes.drain(..).map(|r| r.join().unwrap()).collect();
+        if let Some(server) = self.server.take() {
+            self.tokio.block_on(server.shutdown());
+        }
+        std::thread::sleep(Duration::from_millis(100));
+        let bus = std::mem::take(&mut *self.bus.lock().unwrap());
+        (node, reports, bus)
+    }
+}
+
+#[test]
+fn a_dead_policy_server_stops_every_robot_and_its_return_resumes_them() {
+    let mut swarm = Swarm::start(3);
+    swarm.wait_for_tick(20);
+    let killed_at = swarm.tick();
+    swarm.kill_server();
+    swarm.wait_for_tick(killed_at + 15);
+    let restarted_at = swarm.tick();
+    swarm.start_server();
+    let (node, reports, bus) = swarm.finish();
+
+    // From two ticks after the kill until the restart, every wheel command is a stop.
+    let outage: Vec<&WheelCommandMsg> = bus
+        .wheels
+        .iter()
+        .filter(|w| w.seq >= killed_at + 2 && w.seq < restarted_at)
+        .collect();
+    assert!(
+        outage.len() >= 3 * 10,
+        "{} commands in the outage",
+        outage.len()
+    );
+    assert!(outage.iter().all(|w| w.wheels == WheelSpeeds::STOP));
+    // Before the kill the robots drove, and after the restart they finished the task.
+    assert!(
+        bus.wheels
+            .iter()
+            .any(|w| w.seq < killed_at && w.wheels != WheelSpeeds::STOP)
+    );
+    let episode = &node.episodes[0];
+    assert!(episode.success, "{episode:?}");
+    assert_eq!(episode.collisions, 0);
+    for r in &reports {
+        assert!(r.stopped_ticks >= 10, "{r:?}");
+        assert!(r.ticks > r.stopped_ticks, "{r:?}");
+    }
+}
+
+#[test]
+fn a_hot_swap_mid_episode_loses_no_tick() {
+    let swarm = Swarm::start(4);
+    swarm.wait_for_tick(30);
+    // Version 3: the same networks under another version, pushed and activated over HTTP.
+    let staged = tempfile::tempdir().unwrap();
+    let files = hcswarm_bundle::read_bundle(&bundle_dir()).unwrap();
+    let mut manifest = files.manifest.clone();
+    manifest.version = "3".into();
+    let mut form = reqwest::blocking::multipart::Form::new().part(
+        "manifest.json",
+        reqwest::blocking::multipart::Part::bytes(serde_json::to_vec(&manifest).unwrap())
+            .file_name("manifest.json"),
+    );
+    for (name, bytes) in &files.files {
+        form = form.part(
+            name.clone(),
+            reqwest::blocking::multipart::Part::bytes(bytes.clone()).file_name(name.clone()),
+        );
+    }
+    let admin = swarm.server.as_ref().unwrap().admin_addr;
+    let response = reqwest::blocking::Client::new()
+        .post(format!(
+            "http://{admin}/v2/repository/models/{}/versions/3?activate=true",
+            manifest.name
+        ))
+        .bearer_auth(TOKEN)
+        .multipart(form)
+        .send()
+        .unwrap();
+    assert!(response.status().is_success(), "{:?}", response.text());
+    drop(staged);
+    let (node, reports, bus) = swarm.finish();
+    let episode = &node.episodes[0];
+    assert!(episode.success, "{episode:?}");
+    assert_eq!((episode.late_ticks, node.late_ticks), (0, 0));
+    assert!(reports.iter().all(|r| r.stopped_ticks == 0), "{reports:?}");
+    let versions: std::collections::BTreeSet<&str> = bus
+        .actions
+        .iter()
+        .map(|a| a.bundle_version.as_str())
+        .collect();
+    assert_eq!(versions.into_iter().collect::<Vec<_>>(), ["2", "3"]);
+}
+
+#[test]
+fn malformed_messages_are_dropped_and_counted_and_nobody_stops() {
+    let swarm = Swarm::start(5);
+    swarm.wait_for_tick(10);
+    let keys = SwarmKeys::new(SWARM).unwrap();
+    // The hub injects: every part connects to it and declared its subscribers there, so
+    // these puts cannot be lost to a mesh still forming around a new session.
+    for topic in [RobotTopic::Action, RobotTopic::Percept, RobotTopic::Wheels] {
+        let key = keys.robot("robot-1", topic).unwrap();
+        swarm
+            .hub
+            .put(&key, b"\x93not a message".to_vec())
+            .wait()
+            .unwrap();
+    }
+    let (node, reports, _) = swarm.finish();
+    assert!(node.episodes[0].success);
+    assert!(node.dropped >= 1, "the node counts the bad wheel command");
+    let robot_1 = &reports[1];
+    assert!(robot_1.dropped >= 2, "{robot_1:?}");
+    assert!(reports.iter().all(|r| r.stopped_ticks == 0), "{reports:?}");
+}

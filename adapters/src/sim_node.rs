@@ -21,7 +21,7 @@ use hcswarm_core::{
     EpisodeMsg, PerceptMsg, RobotTopic, SimStateMsg, SwarmKeys, WIRE_VERSION, WheelCommandMsg,
     WheelSpeeds, WireMessage,
 };
-use hcswarm_sim::{Env, TaskConfig};
+use hcswarm_sim::{Env, StepOutcome, TaskConfig};
 use hcswarm_transport::{ZenohEndpoints, now_ns, open_session};
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
@@ -142,12 +142,7 @@ impl SimNode {
                     .map_err(zenoh)?,
             );
         }
-        let state_key = keys
-            .sim("state")
-            .map_err(|e| AdapterError::Config(e.to_string()))?;
-        let episode_key = keys
-            .sim("episode")
-            .map_err(|e| AdapterError::Config(e.to_string()))?;
+        let truth = TruthPublisher::new(&keys, &config.robots)?;
 
         // Every runtime must be listening before the first percept goes out.
         let ready_deadline = Instant::now() + config.ready_timeout;
@@ -249,45 +244,9 @@ impl SimNode {
                 late_in_episode += 1;
             }
             let outcome = env.step_wheels(&wheels);
-            let world = env.world();
-            let state = SimStateMsg {
-                wire: WIRE_VERSION,
-                episode,
-                step: outcome.episode_step,
-                stamp_ns: now_ns(),
-                robots: config.robots.clone(),
-                poses: world.robots.iter().map(|r| r.pose).collect(),
-                prey: env.prey().map(|p| p.position),
-                target: env.target(),
-                robot_contacts: outcome.contacts.robot_robot,
-                obstacle_contacts: outcome.contacts.robot_obstacle,
-                late_robots: late,
-            };
-            session
-                .put(&state_key, state.to_bytes())
-                .wait()
-                .map_err(zenoh)?;
-            if outcome.terminated || outcome.truncated {
-                let end = EpisodeMsg {
-                    wire: WIRE_VERSION,
-                    episode,
-                    steps: outcome.episode_step,
-                    success: outcome.terminated,
-                    collisions: env.episode_collisions(),
-                    late_ticks: late_in_episode,
-                };
-                session
-                    .put(&episode_key, end.to_bytes())
-                    .congestion_control(zenoh::qos::CongestionControl::Block)
-                    .wait()
-                    .map_err(zenoh)?;
-                tracing::info!(
-                    episode,
-                    steps = end.steps,
-                    success = end.success,
-                    collisions = end.collisions,
-                    "episode finished"
-                );
+            if let Some(end) =
+                truth.publish(&session, &env, &outcome, episode, late, late_in_episode)?
+            {
                 report.episodes.push(end);
                 episode += 1;
                 late_in_episode = 0;
@@ -299,5 +258,82 @@ impl SimNode {
         }
         report.dropped += dropped.load(Ordering::Relaxed);
         Ok(report)
+    }
+}
+
+/// Publishes the ground truth after every tick (`.../sim/state`) and the end of every
+/// episode (`.../sim/episode`): the simulator node's and the E-puck2 emulator's.
+pub(crate) struct TruthPublisher {
+    state_key: String,
+    episode_key: String,
+    robots: Vec<String>,
+}
+
+impl TruthPublisher {
+    pub(crate) fn new(keys: &SwarmKeys, robots: &[String]) -> Result<Self, AdapterError> {
+        let key = |name| {
+            keys.sim(name)
+                .map_err(|e| AdapterError::Config(e.to_string()))
+        };
+        Ok(Self {
+            state_key: key("state")?,
+            episode_key: key("episode")?,
+            robots: robots.to_vec(),
+        })
+    }
+
+    /// Publishes the state `env` is in after `outcome`, and the episode's end if it ended
+    /// (returned). `late_robots` held still this tick; `late_ticks` so far in the episode.
+    pub(crate) fn publish(
+        &self,
+        session: &zenoh::Session,
+        env: &Env,
+        outcome: &StepOutcome,
+        episode: u64,
+        late_robots: Vec<String>,
+        late_ticks: u32,
+    ) -> Result<Option<EpisodeMsg>, AdapterError> {
+        let zenoh = |e: zenoh::Error| AdapterError::Zenoh(e.to_string());
+        let state = SimStateMsg {
+            wire: WIRE_VERSION,
+            episode,
+            step: outcome.episode_step,
+            stamp_ns: now_ns(),
+            robots: self.robots.clone(),
+            poses: env.world().robots.iter().map(|r| r.pose).collect(),
+            prey: env.prey().map(|p| p.position),
+            target: env.target(),
+            robot_contacts: outcome.contacts.robot_robot,
+            obstacle_contacts: outcome.contacts.robot_obstacle,
+            late_robots,
+        };
+        session
+            .put(&self.state_key, state.to_bytes())
+            .wait()
+            .map_err(zenoh)?;
+        if !(outcome.terminated || outcome.truncated) {
+            return Ok(None);
+        }
+        let end = EpisodeMsg {
+            wire: WIRE_VERSION,
+            episode,
+            steps: outcome.episode_step,
+            success: outcome.terminated,
+            collisions: env.episode_collisions(),
+            late_ticks,
+        };
+        session
+            .put(&self.episode_key, end.to_bytes())
+            .congestion_control(zenoh::qos::CongestionControl::Block)
+            .wait()
+            .map_err(zenoh)?;
+        tracing::info!(
+            episode,
+            steps = end.steps,
+            success = end.success,
+            collisions = end.collisions,
+            "episode finished"
+        );
+        Ok(Some(end))
     }
 }

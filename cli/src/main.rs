@@ -24,6 +24,9 @@ enum Command {
     Sim(command::sim::SimArgs),
     /// Run the simulator as a Zenoh node that robots' runtimes drive.
     SimNode(command::sim_node::SimNodeArgs),
+    /// Emulate E-puck2 robots: the firmware's Wi-Fi protocol over the simulator's dynamics,
+    /// with motion-capture poses on Zenoh.
+    EpuckEmulator(command::epuck_emulator::EpuckEmulatorArgs),
     /// Run one robot's control loop: sense, policy over Zenoh, safety filter, wheels.
     Runtime(command::runtime::RuntimeArgs),
     /// Serve a swarm's robots with the active bundle over Zenoh, with the admin API.
@@ -51,6 +54,7 @@ fn main() -> ExitCode {
         Command::Demo(args) => command::demo::run(args),
         Command::Sim(args) => command::sim::run(args),
         Command::SimNode(args) => command::sim_node::run(args),
+        Command::EpuckEmulator(args) => command::epuck_emulator::run(args),
         Command::Runtime(args) => command::runtime::run(args),
         Command::PolicyServer(args) => command::policy_server::run(args),
         Command::Models(args) => command::models::run(args),
@@ -64,6 +68,93 @@ fn main() -> ExitCode {
         Err(err) => {
             eprintln!("error: {err:#}");
             ExitCode::FAILURE
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use std::collections::BTreeSet;
+    use std::path::Path;
+
+    fn compose(file: &str) -> serde_yaml::Value {
+        let path = Path::new(env!("CARGO_MANIFEST_DIR"))
+            .join("../docker")
+            .join(file);
+        serde_yaml::from_str(&std::fs::read_to_string(&path).unwrap()).unwrap()
+    }
+
+    /// Every `command` of every service of a compose file laid over `compose.yaml`, by
+    /// service name.
+    fn commands(file: &str) -> Vec<(String, Vec<String>)> {
+        let base = compose("compose.yaml");
+        let compose = compose(file);
+        let services = compose["services"].as_mapping().unwrap();
+        services
+            .iter()
+            .filter_map(|(name, service)| {
+                let command = service.get("command")?.as_sequence()?;
+                let mut words: Vec<String> = command
+                    .iter()
+                    .map(|w| w.as_str().unwrap().to_owned())
+                    .collect();
+                // What clap would read from the environment the file sets.
+                let environment = service
+                    .get("environment")
+                    .unwrap_or(&base["services"][name]["environment"]);
+                if environment.get("HCSWARM_TOKEN").is_some() {
+                    words.push("--token=from-the-environment".into());
+                }
+                Some((name.as_str().unwrap().to_owned(), words))
+            })
+            .collect()
+    }
+
+    #[test]
+    fn every_compose_command_parses_with_the_cli_and_the_swarm_adds_up() {
+        for file in ["compose.yaml", "compose.router.yaml"] {
+            let mut robots = BTreeSet::new();
+            let mut agents = BTreeSet::new();
+            let mut hcswarm_services = 0;
+            for (service, words) in commands(file) {
+                if service == "router" {
+                    continue;
+                }
+                hcswarm_services += 1;
+                let argv = std::iter::once("hcswarm".to_owned()).chain(words);
+                let cli = Cli::try_parse_from(argv)
+                    .unwrap_or_else(|e| panic!("{file}, service {service}: {e}"));
+                match cli.command {
+                    Command::Runtime(args) => {
+                        assert!(robots.insert(args.robot.clone()), "{file}: robot twice");
+                        agents.insert(args.agents);
+                        assert_eq!(args.zenoh.swarm, "lab");
+                    }
+                    Command::SimNode(args) => {
+                        agents.insert(args.agents);
+                        assert!(
+                            args.real_time,
+                            "{file}: a containerised node runs in real time"
+                        );
+                    }
+                    Command::PolicyServer(args) => {
+                        let bundle = args.bundle.unwrap();
+                        let local = Path::new(env!("CARGO_MANIFEST_DIR"))
+                            .join("..")
+                            .join(bundle.strip_prefix("/opt/hcswarm").unwrap());
+                        assert!(local.join("manifest.json").is_file(), "{file}: {bundle:?}");
+                    }
+                    _ => panic!("{file}: unexpected service {service}"),
+                }
+            }
+            assert_eq!(hcswarm_services, 5, "{file}");
+            assert_eq!(agents.len(), 1, "{file}: one team size");
+            assert_eq!(
+                robots.len(),
+                *agents.first().unwrap(),
+                "{file}: a runtime per robot"
+            );
         }
     }
 }

@@ -116,6 +116,11 @@ impl SwarmKeys {
         Ok(format!("{KEY_ROOT}/{}/mocap/{body_id}/pose", self.swarm))
     }
 
+    /// `hcswarm/<swarm>/mocap/*/pose`: every tracked body's pose.
+    pub fn all_mocap_poses(&self) -> String {
+        format!("{KEY_ROOT}/{}/mocap/*/pose", self.swarm)
+    }
+
     /// The robot id and topic of a concrete per-robot key of this swarm.
     pub fn parse_robot_key<'k>(&self, key: &'k str) -> Option<(&'k str, &'k str)> {
         let rest = key

@@ -105,6 +105,9 @@ pub struct RuntimeReport {
     pub ticks: u64,
     /// Ticks on which the robot was stopped, by this runtime's choice.
     pub stopped_ticks: u64,
+    /// Times the robot was held stopped without a tick: no fresh percept, or the adapter's
+    /// link was down.
+    pub sense_failures: u64,
     /// Ticks on which the filter changed the policy's command.
     pub interventions: u64,
     /// Actions that came after their deadline, for an earlier tick.
@@ -214,6 +217,11 @@ impl Runtime {
         &self.session
     }
 
+    /// What it runs with.
+    pub fn config(&self) -> &RuntimeConfig {
+        &self.config
+    }
+
     /// The latency histograms so far.
     pub fn latencies(&self) -> &Latencies {
         &self.latencies
@@ -232,6 +240,9 @@ impl Runtime {
             let sensed = robot.sense(self.config.sense_timeout);
             if stop.load(Ordering::Relaxed) {
                 break;
+            }
+            if !matches!(sensed, Ok(Some(_))) {
+                self.report.sense_failures += 1;
             }
             let cause = match sensed {
                 Err(e) => {

@@ -586,7 +586,9 @@ impl Env {
         let me = now.robots[agent];
         let here = me.position();
         out.pose = me;
-        out.twist = finite_difference(&before.robots[agent], &me, dt).twist;
+        let motion = finite_difference(&before.robots[agent], &me, dt);
+        out.twist = motion.twist;
+        out.velocity = motion.velocity;
         let r2 = self.config.sensing_radius_m * self.config.sensing_radius_m;
         for (j, (other, previous)) in now.robots.iter().zip(&before.robots).enumerate() {
             if j != agent && (other.position() - here).norm_squared() <= r2 {

@@ -7,6 +7,7 @@
 //! - [`LocalPolicy`], [`OraclePolicy`], [`RandomPolicy`], [`run_episode`]: the baselines
 //!   that measure each task's room for cooperation, and the episode loop.
 //! - [`SafeTeam`], [`TeamFilter`]: any policy through one safety filter per robot, as on the floor.
+//! - [`Scene`]: the percept a robot assembles from tracked poses, as on the floor.
 //! - [`Recording`]: SVG, PNG and GIF pictures of an episode.
 //!
 //! ```
@@ -26,6 +27,7 @@ pub mod env;
 pub mod policy;
 pub mod render;
 pub mod safe;
+pub mod scene;
 pub mod stats;
 pub mod world;
 
@@ -36,8 +38,9 @@ pub use hcswarm_core::Obstacle;
 pub use policy::{LocalPolicy, OraclePolicy, PolicyInput, RandomPolicy, TeamPolicy, run_episode};
 pub use render::{Frame, Recording};
 pub use safe::{FilterCounts, SafeTeam, TeamFilter, safety_config};
+pub use scene::{Scene, Tracked};
 pub use stats::EpisodeStats;
-pub use world::{Contacts, RobotBody, World};
+pub use world::{Contacts, RobotBody, World, nearest_wall_point};
 
 /// Errors of the simulator's public API.
 #[derive(Debug, thiserror::Error)]

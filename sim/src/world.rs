@@ -78,21 +78,7 @@ impl World {
 
     /// The arena boundary point closest to `p`.
     pub fn nearest_wall_point(&self, p: Point) -> Point {
-        let h = self.half_extent;
-        let gaps = [h - p.x, p.x + h, h - p.y, p.y + h];
-        let (side, _) = gaps
-            .iter()
-            .enumerate()
-            .fold(
-                (0, f32::INFINITY),
-                |best, (i, &g)| if g < best.1 { (i, g) } else { best },
-            );
-        match side {
-            0 => Point::new(h, p.y),
-            1 => Point::new(-h, p.y),
-            2 => Point::new(p.x, h),
-            _ => Point::new(p.x, -h),
-        }
+        nearest_wall_point(self.half_extent, p)
     }
 
     /// Advances the world by `dt` seconds in `substeps` steps with the given wheel speeds
@@ -204,6 +190,23 @@ impl World {
             }
             robot.pose.translation.vector = p.coords;
         }
+    }
+}
+
+/// The boundary point closest to `p` of the square arena of half-extent `h` centred on the
+/// origin.
+pub fn nearest_wall_point(h: f32, p: Point) -> Point {
+    let gaps = [h - p.x, p.x + h, h - p.y, p.y + h];
+    let (side, _) =
+        gaps.iter().enumerate().fold(
+            (0, f32::INFINITY),
+            |best, (i, &g)| if g < best.1 { (i, g) } else { best },
+        );
+    match side {
+        0 => Point::new(h, p.y),
+        1 => Point::new(-h, p.y),
+        2 => Point::new(p.x, h),
+        _ => Point::new(p.x, -h),
     }
 }
 

@@ -32,6 +32,9 @@ pub struct PolicyServerArgs {
     /// Zenoh endpoints to connect to.
     #[arg(long)]
     pub connect: Vec<String>,
+    /// Zenoh's low-latency transport (every process of the swarm must use it too).
+    #[arg(long)]
+    pub low_latency: bool,
     /// Largest upload accepted, in MiB.
     #[arg(long, default_value_t = 64)]
     pub max_upload_mib: usize,
@@ -46,7 +49,7 @@ pub fn run(args: PolicyServerArgs) -> Result<()> {
     config.zenoh = ZenohEndpoints {
         listen: args.listen,
         connect: args.connect,
-        low_latency: false,
+        low_latency: args.low_latency,
     };
     let runtime = tokio::runtime::Runtime::new().context("starting the async runtime")?;
     runtime.block_on(async move {

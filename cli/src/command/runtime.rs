@@ -2,11 +2,12 @@
 
 use anyhow::{Context, Result, bail};
 use clap::{Args, ValueEnum};
-use hcswarm_adapters::SimAdapter;
-use hcswarm_core::Task;
+use hcswarm_adapters::epuck::{EpuckAdapter, EpuckConfig};
+use hcswarm_adapters::mocap::BodyMap;
+use hcswarm_adapters::{RobotAdapter, SimAdapter};
+use hcswarm_core::{Point, TargetPercept, Task};
 use hcswarm_runtime::{Runtime, RuntimeConfig};
 use hcswarm_sim::TaskConfig;
-use hcswarm_transport::ZenohEndpoints;
 use std::path::PathBuf;
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -17,6 +18,8 @@ use std::time::Duration;
 pub enum AdapterKind {
     /// A robot of `hcswarm sim-node`, over Zenoh.
     Sim,
+    /// An E-puck2 over Wi-Fi (or `hcswarm epuck-emulator`), poses from motion capture.
+    Epuck,
 }
 
 #[derive(Args, Debug)]
@@ -27,9 +30,6 @@ pub struct RuntimeArgs {
     /// This robot's id.
     #[arg(long, default_value = "robot-0")]
     pub robot: String,
-    /// Swarm name.
-    #[arg(long, default_value = "default")]
-    pub swarm: String,
     /// Task the robot works on (its encoder scales and map).
     #[arg(long, default_value = "navigation")]
     pub task: Task,
@@ -39,18 +39,21 @@ pub struct RuntimeArgs {
     /// The robot to drive.
     #[arg(long, value_enum, default_value_t = AdapterKind::Sim)]
     pub adapter: AdapterKind,
+    /// E-puck2: the robot's address.
+    #[arg(long, default_value = "127.0.0.1:1000")]
+    pub epuck_address: String,
+    /// E-puck2: a motion-capture rigid body that is not named after its robot,
+    /// `BODY=ROBOT` (repeatable; `ROBOT` may be `prey`).
+    #[arg(long = "body", value_parser = parse_body)]
+    pub bodies: Vec<(String, String)>,
+    /// E-puck2, Navigation: the target region, `X,Y,RADIUS` in metres, arena frame.
+    #[arg(long, value_parser = parse_target)]
+    pub target: Option<TargetPercept>,
     /// Longest wait for an action, ms [default: half the control period, 50].
     #[arg(long)]
     pub action_deadline_ms: Option<u64>,
-    /// Zenoh endpoints to listen on.
-    #[arg(long)]
-    pub listen: Vec<String>,
-    /// Zenoh endpoints to connect to.
-    #[arg(long, default_value = "tcp/127.0.0.1:7447")]
-    pub connect: Vec<String>,
-    /// Zenoh's low-latency transport (every process of the swarm must use it too).
-    #[arg(long)]
-    pub low_latency: bool,
+    #[command(flatten)]
+    pub zenoh: super::ZenohArgs,
 }
 
 pub fn run(args: RuntimeArgs) -> Result<()> {
@@ -62,10 +65,9 @@ pub fn run(args: RuntimeArgs) -> Result<()> {
                 .with_context(|| format!("parsing {}", path.display()))?
         }
         None => {
-            let mut zenoh = ZenohEndpoints::new(&args.listen, &args.connect);
-            zenoh.low_latency = args.low_latency;
+            let zenoh = args.zenoh.endpoints();
             RuntimeConfig::new(
-                &args.swarm,
+                &args.zenoh.swarm,
                 &args.robot,
                 TaskConfig::new(args.task, args.agents),
                 zenoh,
@@ -85,21 +87,63 @@ pub fn run(args: RuntimeArgs) -> Result<()> {
     let flag = stop.clone();
     ctrlc_stop(flag);
     let mut runtime = Runtime::connect(config).context("connecting the runtime")?;
-    let mut robot = match args.adapter {
-        AdapterKind::Sim => SimAdapter::new(runtime.session(), &args.swarm, &args.robot)
-            .context("connecting to the simulator node")?,
+    let mut robot: Box<dyn RobotAdapter> = match args.adapter {
+        AdapterKind::Sim => Box::new(
+            SimAdapter::new(runtime.session(), &args.zenoh.swarm, &args.robot)
+                .context("connecting to the simulator node")?,
+        ),
+        AdapterKind::Epuck => {
+            let mut epuck = EpuckConfig::new(&args.epuck_address);
+            epuck.bodies = BodyMap(args.bodies.iter().cloned().collect());
+            epuck.target = args.target;
+            if args.task == Task::Navigation && epuck.target.is_none() {
+                bail!("--adapter epuck on navigation needs --target X,Y,RADIUS");
+            }
+            Box::new(
+                EpuckAdapter::new(
+                    runtime.session(),
+                    &args.zenoh.swarm,
+                    &args.robot,
+                    &runtime.config().task,
+                    &epuck,
+                )
+                .context("starting the e-puck adapter")?,
+            )
+        }
     };
-    let report = runtime.run(&mut robot, &stop).context("running")?;
+    let report = runtime.run(robot.as_mut(), &stop).context("running")?;
     println!(
-        "{}: {} ticks, {} stopped, {} filter interventions, {} late actions, {} dropped",
+        "{}: {} ticks, {} stopped, {} held without sensing, {} filter interventions, {} late actions, {} dropped",
         args.robot,
         report.ticks,
         report.stopped_ticks,
+        report.sense_failures,
         report.interventions,
         report.late_actions,
         report.dropped
     );
     Ok(())
+}
+
+fn parse_body(s: &str) -> Result<(String, String), String> {
+    let (body, robot) = s
+        .split_once('=')
+        .ok_or_else(|| format!("expected BODY=ROBOT, got {s:?}"))?;
+    Ok((body.to_owned(), robot.to_owned()))
+}
+
+fn parse_target(s: &str) -> Result<TargetPercept, String> {
+    let values: Vec<f32> = s
+        .split(',')
+        .map(|v| v.trim().parse::<f32>().map_err(|e| format!("{v:?}: {e}")))
+        .collect::<Result<_, _>>()?;
+    match values[..] {
+        [x, y, radius] if radius > 0.0 && x.is_finite() && y.is_finite() => Ok(TargetPercept {
+            centre: Point::new(x, y),
+            radius,
+        }),
+        _ => Err(format!("expected X,Y,RADIUS with RADIUS > 0, got {s:?}")),
+    }
 }
 
 /// Sets `stop` on Ctrl-C, so the loop stops the wheels before the process ends.

@@ -2,10 +2,9 @@
 
 use anyhow::{Context, Result};
 use clap::Args;
-use hcswarm_adapters::{SimNode, SimNodeConfig, StepMode};
+use hcswarm_adapters::{SimNode, SimNodeConfig, SimNodeReport, StepMode};
 use hcswarm_core::Task;
 use hcswarm_sim::TaskConfig;
-use hcswarm_transport::ZenohEndpoints;
 use std::sync::atomic::AtomicBool;
 use std::time::Duration;
 
@@ -35,25 +34,14 @@ pub struct SimNodeArgs {
     /// Longest wait for every robot's runtime to listen, s.
     #[arg(long, default_value_t = 30)]
     pub ready_timeout_s: u64,
-    /// Swarm name.
-    #[arg(long, default_value = "default")]
-    pub swarm: String,
-    /// Zenoh endpoints to listen on.
-    #[arg(long)]
-    pub listen: Vec<String>,
-    /// Zenoh endpoints to connect to.
-    #[arg(long, default_value = "tcp/127.0.0.1:7447")]
-    pub connect: Vec<String>,
-    /// Zenoh's low-latency transport (every process of the swarm must use it too).
-    #[arg(long)]
-    pub low_latency: bool,
+    #[command(flatten)]
+    pub zenoh: super::ZenohArgs,
 }
 
 pub fn run(args: SimNodeArgs) -> Result<()> {
     let task = TaskConfig::new(args.task, args.agents);
-    let mut zenoh = ZenohEndpoints::new(&args.listen, &args.connect);
-    zenoh.low_latency = args.low_latency;
-    let mut config = SimNodeConfig::new(&args.swarm, task, zenoh);
+    let zenoh = args.zenoh.endpoints();
+    let mut config = SimNodeConfig::new(&args.zenoh.swarm, task, zenoh);
     if let Some(robots) = args.robots {
         config.robots = robots;
     }
@@ -69,6 +57,12 @@ pub fn run(args: SimNodeArgs) -> Result<()> {
     };
     let stop = AtomicBool::new(false);
     let report = SimNode::run(config, &stop).context("running the simulator node")?;
+    print_report(&report);
+    Ok(())
+}
+
+/// The episodes table and the dropped-message count of a node's run.
+pub fn print_report(report: &SimNodeReport) {
     println!("| episode | steps | success | collisions | late ticks |");
     println!("|---|---|---|---|---|");
     for e in &report.episodes {
@@ -78,10 +72,6 @@ pub fn run(args: SimNodeArgs) -> Result<()> {
         );
     }
     if report.dropped > 0 {
-        println!(
-            "dropped {} wheel commands (malformed or late)",
-            report.dropped
-        );
+        println!("dropped {} malformed or late messages", report.dropped);
     }
-    Ok(())
 }

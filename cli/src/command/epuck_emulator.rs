@@ -1,0 +1,61 @@
+//! `hcswarm epuck-emulator`: E-puck2 robots on TCP ports, the simulator behind them.
+
+use anyhow::{Context, Result};
+use clap::Args;
+use hcswarm_adapters::epuck::{EmulatorConfig, EpuckEmulator};
+use hcswarm_core::Task;
+use hcswarm_sim::TaskConfig;
+use std::net::IpAddr;
+use std::time::Duration;
+
+#[derive(Args, Debug)]
+pub struct EpuckEmulatorArgs {
+    /// Task whose world the robots live in.
+    #[arg(long, default_value = "navigation")]
+    pub task: Task,
+    /// Robots in the team.
+    #[arg(long, default_value_t = 3)]
+    pub agents: usize,
+    /// Robot ids and motion-capture body names, comma-separated [default: robot-0, ...].
+    #[arg(long, value_delimiter = ',')]
+    pub robots: Option<Vec<String>>,
+    /// Address the robots' firmware listens on.
+    #[arg(long, default_value = "127.0.0.1")]
+    pub bind: IpAddr,
+    /// Port of the first robot; robot i listens on this + i (the firmware's own is 1000).
+    #[arg(long, default_value_t = 1000)]
+    pub first_port: u16,
+    /// Seed of the episodes.
+    #[arg(long, default_value_t = 1)]
+    pub seed: u64,
+    /// Episodes to run (0: until interrupted).
+    #[arg(long, default_value_t = 1)]
+    pub episodes: u64,
+    /// Longest wait for every robot's first command, s.
+    #[arg(long, default_value_t = 60)]
+    pub ready_timeout_s: u64,
+    #[command(flatten)]
+    pub zenoh: super::ZenohArgs,
+}
+
+pub fn run(args: EpuckEmulatorArgs) -> Result<()> {
+    let task = TaskConfig::new(args.task, args.agents);
+    let zenoh = args.zenoh.endpoints();
+    let mut config = EmulatorConfig::new(&args.zenoh.swarm, task, args.first_port, zenoh);
+    for addr in &mut config.listen {
+        addr.set_ip(args.bind);
+    }
+    if let Some(robots) = args.robots {
+        config.robots = robots;
+    }
+    config.seed = args.seed;
+    config.episodes = (args.episodes > 0).then_some(args.episodes);
+    config.ready_timeout = Duration::from_secs(args.ready_timeout_s);
+    let emulator = EpuckEmulator::start(config).context("starting the emulator")?;
+    for (i, addr) in emulator.addresses().iter().enumerate() {
+        println!("robot {i}: {addr}");
+    }
+    let report = emulator.join().context("running the emulator")?;
+    super::sim_node::print_report(&report);
+    Ok(())
+}

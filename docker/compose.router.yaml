@@ -15,7 +15,7 @@ services:
     command:
       - policy-server
       - --swarm=lab
-      - --bundle=/opt/hcswarm/models/mappo-navigation-3/2
+      - --bundle=/opt/hcswarm/models/mappo-navigation-3/3
       - --repository=/var/lib/hcswarm/repository
       - --admin=0.0.0.0:8686
       - --listen=tcp/0.0.0.0:7448

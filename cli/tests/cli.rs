@@ -168,7 +168,7 @@ fn the_stack_matches_the_in_process_evaluation_episode_for_episode() {
         .map(|e| e["steps"].as_f64().unwrap())
         .collect();
     let bundle =
-        std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../models/mappo-navigation-3/2");
+        std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../models/mappo-navigation-3/3");
     let eval = hcswarm(&[
         "eval",
         bundle.to_str().unwrap(),

@@ -49,7 +49,7 @@ fn emulated_epucks_rendezvous_through_wifi_and_motion_capture_and_survive_a_wifi
     let repository = tempfile::tempdir().unwrap();
     let mut server = ServerConfig::new(SWARM, repository.path().to_owned(), "token");
     server.initial_bundle =
-        Some(Path::new(env!("CARGO_MANIFEST_DIR")).join("../models/mappo-rendezvous-3/2"));
+        Some(Path::new(env!("CARGO_MANIFEST_DIR")).join("../models/mappo-rendezvous-3/3"));
     server.admin_addr = "127.0.0.1:0".parse().unwrap();
     server.zenoh = peer();
     let server = tokio.block_on(PolicyServer::start(server)).unwrap();

@@ -22,7 +22,7 @@ const SWARM: &str = "e2e";
 const TOKEN: &str = "secret";
 
 fn bundle_dir() -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR")).join("../models/mappo-navigation-3/2")
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("../models/mappo-navigation-3/3")
 }
 
 /// Every wheel command and action seen on the bus.
@@ -214,11 +214,11 @@ fn a_dead_policy_server_stops_every_robot_and_its_return_resumes_them() {
 fn a_hot_swap_mid_episode_loses_no_tick() {
     let swarm = Swarm::start(4);
     swarm.wait_for_tick(30);
-    // Version 3: the same networks under another version, pushed and activated over HTTP.
+    // Version 4: the same networks under another version, pushed and activated over HTTP.
     let staged = tempfile::tempdir().unwrap();
     let files = hcswarm_bundle::read_bundle(&bundle_dir()).unwrap();
     let mut manifest = files.manifest.clone();
-    manifest.version = "3".into();
+    manifest.version = "4".into();
     let mut form = reqwest::blocking::multipart::Form::new().part(
         "manifest.json",
         reqwest::blocking::multipart::Part::bytes(serde_json::to_vec(&manifest).unwrap())
@@ -233,7 +233,7 @@ fn a_hot_swap_mid_episode_loses_no_tick() {
     let admin = swarm.server.as_ref().unwrap().admin_addr;
     let response = reqwest::blocking::Client::new()
         .post(format!(
-            "http://{admin}/v2/repository/models/{}/versions/3?activate=true",
+            "http://{admin}/v2/repository/models/{}/versions/4?activate=true",
             manifest.name
         ))
         .bearer_auth(TOKEN)
@@ -252,7 +252,7 @@ fn a_hot_swap_mid_episode_loses_no_tick() {
         .iter()
         .map(|a| a.bundle_version.as_str())
         .collect();
-    assert_eq!(versions.into_iter().collect::<Vec<_>>(), ["2", "3"]);
+    assert_eq!(versions.into_iter().collect::<Vec<_>>(), ["3", "4"]);
 }
 
 #[test]

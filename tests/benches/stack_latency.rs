@@ -1,0 +1,321 @@
+//! Sense -> wheels latency of the whole loop, against a raw Zenoh ping-pong between the same
+//! two processes in the same run.
+//!
+//! The parent process runs the policy server (the bundled Navigation model) and a raw echo;
+//! a child process (this binary again) runs 10 robot runtimes, each driven by a clock
+//! adapter that senses a fixed percept at the control rate. Per rate and transport the
+//! child first pings the echo from 10 threads at that rate (the baseline: the same two
+//! processes, the same message size, the same wake-ups), then runs the runtimes; each phase
+//! takes at least 1000 samples. Figures: the runtimes' `total` stage (percept stamp to wheel
+//! command out, filter included) and `policy` stage (observation out to action in), the raw
+//! round trip, and the goal ratios of the swarm-runtime issue: p50 <= 1.5 x (raw p50 +
+//! inference) and p99 <= 2 x raw p99.
+//!
+//! Run with: `cargo bench -p hcswarm-tests --bench stack_latency`
+//! (`HCSWARM_BENCH_SAMPLES` sets the samples per phase, default 1000).
+
+use hcswarm_adapters::{AdapterError, RobotAdapter, Sensed};
+use hcswarm_core::{Task, WheelSpeeds};
+use hcswarm_policy_server::{BatchInput, Engine, PolicyServer, ServerConfig};
+use hcswarm_runtime::{Runtime, RuntimeConfig, Stage};
+use hcswarm_sim::{Env, TaskConfig};
+use hcswarm_transport::{ZenohEndpoints, free_loopback_port, now_ns, open_session};
+use hdrhistogram::Histogram;
+use std::path::Path;
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::mpsc;
+use std::time::{Duration, Instant};
+use zenoh::Wait;
+
+const SWARM: &str = "latency";
+const ROBOTS: usize = 10;
+const CHILD_ENV: &str = "HCSWARM_LATENCY_CHILD";
+
+fn bundle_dir() -> std::path::PathBuf {
+    let models = Path::new(env!("CARGO_MANIFEST_DIR")).join("../models");
+    let mut versions: Vec<_> = std::fs::read_dir(models.join("mappo-navigation-3"))
+        .unwrap()
+        .map(|e| e.unwrap().path())
+        .collect();
+    versions.sort();
+    versions.pop().expect("a bundled Navigation model")
+}
+
+fn samples() -> u64 {
+    std::env::var("HCSWARM_BENCH_SAMPLES")
+        .ok()
+        .and_then(|s| s.parse().ok())
+        .unwrap_or(1000)
+}
+
+/// Microseconds, as the runtime's histograms hold them.
+fn histogram() -> Histogram<u64> {
+    Histogram::new_with_bounds(1, 60_000_000, 3).unwrap()
+}
+
+fn record(h: &mut Histogram<u64>, d: Duration) {
+    h.saturating_record((d.as_nanos() as u64 / 1000).max(1));
+}
+
+fn us(h: &Histogram<u64>, q: f64) -> f64 {
+    h.value_at_quantile(q) as f64
+}
+
+fn endpoints(listen: Option<&str>, connect: Option<&str>, low_latency: bool) -> ZenohEndpoints {
+    let mut z = ZenohEndpoints::new(
+        &listen.map(str::to_owned).into_iter().collect::<Vec<_>>(),
+        &connect.map(str::to_owned).into_iter().collect::<Vec<_>>(),
+    );
+    z.low_latency = low_latency;
+    z
+}
+
+fn main() {
+    match std::env::var(CHILD_ENV) {
+        Ok(args) => child(&args),
+        Err(_) => parent(),
+    }
+}
+
+/// Inference p50 of the served bundle at batch 1, in microseconds.
+fn inference_p50_us(bundle: &Path) -> f64 {
+    let bundle = hcswarm_bundle::read_bundle(bundle).unwrap();
+    let engine = Engine::load(&bundle, None).unwrap();
+    let d = bundle.manifest.observation.size;
+    let obs: Vec<f32> = (0..d).map(|i| (i as f32 * 0.37).sin()).collect();
+    let history: Vec<f32> = (0..bundle.manifest.history)
+        .flat_map(|_| obs.iter().copied())
+        .collect();
+    let input = BatchInput {
+        obs: &obs,
+        history: &history,
+        batch: 1,
+    };
+    let mut h = histogram();
+    for i in 0..2200 {
+        let t = Instant::now();
+        std::hint::black_box(engine.infer(0, &input).unwrap());
+        if i >= 200 {
+            record(&mut h, t.elapsed());
+        }
+    }
+    us(&h, 0.5)
+}
+
+fn parent() {
+    let bundle = bundle_dir();
+    let inference = inference_p50_us(&bundle);
+    println!(
+        "Policy: {} (inference p50 at batch 1: {inference:.1} us); {ROBOTS} robots; samples per phase: {}",
+        bundle.display(),
+        samples()
+    );
+    println!();
+    println!(
+        "| transport | rate | raw ping-pong p50 / p99 (us) | policy round trip p50 / p99 (us) | sense -> wheels p50 / p99 (us) | p50 / (raw p50 + inference) | p99 / raw p99 |"
+    );
+    println!("|---|---|---|---|---|---|---|");
+    let tokio = tokio::runtime::Runtime::new().unwrap();
+    for low_latency in [false, true] {
+        for hz in [10u32, 30] {
+            let port = free_loopback_port().unwrap();
+            let endpoint = format!("tcp/127.0.0.1:{port}");
+            let repository = tempfile::tempdir().unwrap();
+            let mut config = ServerConfig::new(SWARM, repository.path().to_owned(), "t");
+            config.initial_bundle = Some(bundle.clone());
+            config.admin_addr = "127.0.0.1:0".parse().unwrap();
+            config.zenoh = endpoints(Some(&endpoint), None, low_latency);
+            let server = tokio.block_on(PolicyServer::start(config)).unwrap();
+            // The raw echo lives in the server's process, on a session of its own.
+            let echo = open_session(&endpoints(
+                Some("tcp/127.0.0.1:0"),
+                Some(&endpoint),
+                low_latency,
+            ))
+            .unwrap();
+            let replier = echo.clone();
+            let _echo = echo
+                .declare_subscriber(format!("hcswarm/{SWARM}/ping/*"))
+                .callback(move |sample| {
+                    let key = sample.key_expr().as_str().replace("/ping/", "/pong/");
+                    let _ = replier
+                        .put(key, sample.payload().clone())
+                        .congestion_control(zenoh::qos::CongestionControl::Block)
+                        .express(true)
+                        .wait();
+                })
+                .wait()
+                .unwrap();
+            let out = std::process::Command::new(std::env::current_exe().unwrap())
+                .env(
+                    CHILD_ENV,
+                    format!("{endpoint},{hz},{}", u8::from(low_latency)),
+                )
+                .output()
+                .unwrap();
+            assert!(
+                out.status.success(),
+                "{}",
+                String::from_utf8_lossy(&out.stderr)
+            );
+            let figures: Vec<f64> = String::from_utf8_lossy(&out.stdout)
+                .split_whitespace()
+                .map(|v| v.parse().unwrap())
+                .collect();
+            let [raw50, raw99, pol50, pol99, tot50, tot99] = figures[..] else {
+                panic!("child printed {figures:?}");
+            };
+            println!(
+                "| {} | {hz} Hz | {raw50:.0} / {raw99:.0} | {pol50:.0} / {pol99:.0} | {tot50:.0} / {tot99:.0} | {:.2} | {:.2} |",
+                if low_latency {
+                    "low latency"
+                } else {
+                    "default"
+                },
+                tot50 / (raw50 + inference),
+                tot99 / raw99
+            );
+            tokio.block_on(server.shutdown());
+        }
+    }
+}
+
+/// A robot that senses the same percept at the control rate and drops its wheel commands.
+struct ClockAdapter {
+    percept: hcswarm_core::Percept,
+    period: Duration,
+    next: Instant,
+    seq: u64,
+    ticks: Arc<std::sync::atomic::AtomicU64>,
+}
+
+impl RobotAdapter for ClockAdapter {
+    fn sense(&mut self, _timeout: Duration) -> Result<Option<Sensed>, AdapterError> {
+        std::thread::sleep(self.next.saturating_duration_since(Instant::now()));
+        self.next += self.period;
+        self.seq += 1;
+        self.ticks.fetch_add(1, Ordering::Relaxed);
+        Ok(Some(Sensed {
+            percept: self.percept.clone(),
+            episode: 0,
+            seq: self.seq,
+            stamp_ns: now_ns(),
+        }))
+    }
+
+    fn actuate(&mut self, _sensed: &Sensed, _wheels: WheelSpeeds) -> Result<(), AdapterError> {
+        Ok(())
+    }
+
+    fn stop(&mut self) {}
+}
+
+fn child(args: &str) {
+    let parts: Vec<&str> = args.split(',').collect();
+    let (endpoint, hz, low_latency) = (parts[0], parts[1].parse::<u32>().unwrap(), parts[2] == "1");
+    let period = Duration::from_secs(1) / hz;
+    let per_robot = samples().div_ceil(ROBOTS as u64);
+    let zenoh = endpoints(Some("tcp/127.0.0.1:0"), Some(endpoint), low_latency);
+
+    // Baseline: raw ping-pong, one pinger per robot at the control rate.
+    let session = open_session(&zenoh).unwrap();
+    let payload = vec![0x5a_u8; 220];
+    let (tx, rx) = mpsc::channel::<Duration>();
+    let start_at = Instant::now() + Duration::from_millis(500);
+    let pingers: Vec<_> = (0..ROBOTS)
+        .map(|i| {
+            let session = session.clone();
+            let payload = payload.clone();
+            let tx = tx.clone();
+            std::thread::spawn(move || {
+                let ping = session
+                    .declare_publisher(format!("hcswarm/{SWARM}/ping/robot-{i}"))
+                    .congestion_control(zenoh::qos::CongestionControl::Block)
+                    .express(true)
+                    .wait()
+                    .unwrap();
+                let pong = session
+                    .declare_subscriber(format!("hcswarm/{SWARM}/pong/robot-{i}"))
+                    .wait()
+                    .unwrap();
+                while !ping.matching_status().wait().unwrap().matching() {
+                    std::thread::sleep(Duration::from_millis(10));
+                }
+                let mut next = start_at;
+                let mut got = 0;
+                while got < per_robot + 5 {
+                    std::thread::sleep(next.saturating_duration_since(Instant::now()));
+                    next += period;
+                    let t = Instant::now();
+                    ping.put(payload.clone()).wait().unwrap();
+                    if pong.recv_timeout(Duration::from_secs(1)).unwrap().is_some() {
+                        got += 1;
+                        if got > 5 {
+                            tx.send(t.elapsed()).unwrap();
+                        }
+                    }
+                }
+            })
+        })
+        .collect();
+    drop(tx);
+    let mut raw = histogram();
+    for d in rx {
+        record(&mut raw, d);
+    }
+    for p in pingers {
+        p.join().unwrap();
+    }
+    drop(session);
+
+    // The runtimes.
+    let task = TaskConfig::new(Task::Navigation, ROBOTS);
+    let env = Env::new(task.clone(), 1).unwrap();
+    let stop = Arc::new(AtomicBool::new(false));
+    let ticks = Arc::new(std::sync::atomic::AtomicU64::new(0));
+    let runtimes: Vec<_> = (0..ROBOTS)
+        .map(|i| {
+            let robot = format!("robot-{i}");
+            let mut config = RuntimeConfig::new(SWARM, &robot, task.clone(), zenoh.clone());
+            config.action_deadline = period;
+            let mut adapter = ClockAdapter {
+                percept: env.percept(i),
+                period,
+                next: Instant::now(),
+                seq: 0,
+                ticks: ticks.clone(),
+            };
+            let stop = stop.clone();
+            std::thread::spawn(move || {
+                let mut runtime = Runtime::connect(config).unwrap();
+                adapter.next = Instant::now() + Duration::from_millis(500);
+                runtime.run(&mut adapter, &stop).unwrap();
+                let l = runtime.latencies();
+                (
+                    l.histogram(Stage::Policy).clone(),
+                    l.histogram(Stage::Total).clone(),
+                )
+            })
+        })
+        .collect();
+    while ticks.load(Ordering::Relaxed) < (per_robot + 10) * ROBOTS as u64 {
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    stop.store(true, Ordering::Relaxed);
+    let (mut policy, mut total) = (histogram(), histogram());
+    for r in runtimes {
+        let (p, t) = r.join().unwrap();
+        policy.add(&p).unwrap();
+        total.add(&t).unwrap();
+    }
+    println!(
+        "{} {} {} {} {} {}",
+        us(&raw, 0.5),
+        us(&raw, 0.99),
+        us(&policy, 0.5),
+        us(&policy, 0.99),
+        us(&total, 0.5),
+        us(&total, 0.99)
+    );
+}

@@ -26,8 +26,10 @@
 //! ```
 
 mod latency;
+pub mod metrics;
 
 pub use latency::{Latencies, Stage};
+pub use metrics::RuntimeMetrics;
 
 use hcswarm_adapters::{RobotAdapter, Sensed};
 use hcswarm_core::{
@@ -39,6 +41,7 @@ use hcswarm_safety::{Arena, NeighbourState, SafetyConfig, SafetyFilter, SafetyIn
 use hcswarm_sim::{TaskConfig, navigation_obstacles, safety_config};
 use hcswarm_transport::{ZenohEndpoints, now_ns, open_session};
 use serde::{Deserialize, Serialize};
+use std::net::SocketAddr;
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::mpsc;
@@ -66,6 +69,10 @@ pub struct RuntimeConfig {
     pub status_period: Duration,
     /// How long [`Runtime::connect`] waits for a policy server to listen. By default 30 s.
     pub policy_timeout: Duration,
+    /// Serve Prometheus metrics on `http://<this>/metrics` (port 0: any free port). By
+    /// default none.
+    #[serde(default)]
+    pub metrics_addr: Option<SocketAddr>,
     pub zenoh: ZenohEndpoints,
 }
 
@@ -81,6 +88,7 @@ impl RuntimeConfig {
             safety: safety_config(&task),
             status_period: Duration::from_secs(1),
             policy_timeout: Duration::from_secs(30),
+            metrics_addr: None,
             task,
             zenoh,
         }
@@ -127,8 +135,13 @@ pub struct Runtime {
     filter: SafetyFilter,
     obstacles: Vec<Obstacle>,
     latencies: Latencies,
+    metrics: Arc<RuntimeMetrics>,
+    metrics_addr: Option<SocketAddr>,
+    reported_dropped: u64,
     report: RuntimeReport,
     _action_subscriber: Subscriber<()>,
+    // Dropping it stops the metrics server.
+    _metrics_shutdown: Option<tokio::sync::oneshot::Sender<()>>,
 }
 
 impl Runtime {
@@ -191,6 +204,15 @@ impl Runtime {
             }
             std::thread::sleep(Duration::from_millis(20));
         }
+        let metrics = Arc::new(RuntimeMetrics::new(&config.robot));
+        let (metrics_addr, metrics_shutdown) = match config.metrics_addr {
+            Some(addr) => {
+                let (bound, shutdown) = metrics::serve(metrics.clone(), addr)
+                    .map_err(|e| RuntimeError::Config(format!("serving metrics on {addr}: {e}")))?;
+                (Some(bound), Some(shutdown))
+            }
+            None => (None, None),
+        };
         let obstacles = match config.task.task {
             hcswarm_core::Task::Navigation => {
                 navigation_obstacles(config.task.arena_half_extent_m).to_vec()
@@ -207,8 +229,12 @@ impl Runtime {
             actions,
             dropped_actions,
             latencies: Latencies::new(),
+            metrics,
+            metrics_addr,
+            reported_dropped: 0,
             report: RuntimeReport::default(),
             _action_subscriber: action_subscriber,
+            _metrics_shutdown: metrics_shutdown,
         })
     }
 
@@ -220,6 +246,17 @@ impl Runtime {
     /// What it runs with.
     pub fn config(&self) -> &RuntimeConfig {
         &self.config
+    }
+
+    /// Where the Prometheus metrics are served, when they are.
+    pub fn metrics_addr(&self) -> Option<SocketAddr> {
+        self.metrics_addr
+    }
+
+    /// Records a stage's latency in the histograms of the status and of the metrics.
+    fn record(&mut self, stage: Stage, ns: u64) {
+        self.latencies.record_ns(stage, ns);
+        self.metrics.observe(stage, ns);
     }
 
     /// The latency histograms so far.
@@ -243,6 +280,7 @@ impl Runtime {
             }
             if !matches!(sensed, Ok(Some(_))) {
                 self.report.sense_failures += 1;
+                self.metrics.sense_failures.inc();
             }
             let cause = match sensed {
                 Err(e) => {
@@ -267,6 +305,12 @@ impl Runtime {
                 }
             }
             reason = cause;
+            self.metrics.stopped.set(i64::from(reason.is_some()));
+            let dropped = self.dropped_actions.load(Ordering::Relaxed) + robot.dropped();
+            self.metrics
+                .dropped
+                .inc_by(dropped.saturating_sub(self.reported_dropped));
+            self.reported_dropped = dropped;
             if changed || last_status.is_none_or(|t| t.elapsed() >= self.config.status_period) {
                 self.publish_status(&reason, robot.dropped());
                 last_status = Some(Instant::now());
@@ -286,8 +330,8 @@ impl Runtime {
     ) -> Option<String> {
         let started = Instant::now();
         self.report.ticks += 1;
-        self.latencies
-            .record_ns(Stage::Sense, now_ns().saturating_sub(sensed.stamp_ns));
+        self.metrics.ticks.inc();
+        self.record(Stage::Sense, now_ns().saturating_sub(sensed.stamp_ns));
         let task = &self.config.task;
         encode_observation(task.task, &task.encoder(), &sensed.percept, obs)
             .expect("buffer sized from the layout");
@@ -313,10 +357,10 @@ impl Runtime {
         };
         let wheels = match action {
             Some(action) => {
-                self.latencies.record(Stage::Policy, published.elapsed());
+                self.record(Stage::Policy, published.elapsed().as_nanos() as u64);
                 let filtered = Instant::now();
                 let wheels = self.filtered_wheels(sensed, action.action);
-                self.latencies.record(Stage::Filter, filtered.elapsed());
+                self.record(Stage::Filter, filtered.elapsed().as_nanos() as u64);
                 wheels
             }
             None => {
@@ -334,12 +378,12 @@ impl Runtime {
             robot.stop();
             cause = Some(format!("adapter: {e}"));
         }
-        self.latencies.record(Stage::Actuate, actuated.elapsed());
-        self.latencies.record(Stage::Loop, started.elapsed());
-        self.latencies
-            .record_ns(Stage::Total, now_ns().saturating_sub(sensed.stamp_ns));
+        self.record(Stage::Actuate, actuated.elapsed().as_nanos() as u64);
+        self.record(Stage::Loop, started.elapsed().as_nanos() as u64);
+        self.record(Stage::Total, now_ns().saturating_sub(sensed.stamp_ns));
         if cause.is_some() {
             self.report.stopped_ticks += 1;
+            self.metrics.stopped_ticks.inc();
         }
         cause
     }
@@ -358,6 +402,7 @@ impl Runtime {
                 return Some(msg);
             }
             self.report.late_actions += 1;
+            self.metrics.late_actions.inc();
         }
     }
 
@@ -387,6 +432,7 @@ impl Runtime {
             arena: Some(Arena::square(c.arena_half_extent_m)),
         });
         self.report.interventions += out.intervened as u64;
+        self.metrics.interventions.inc_by(out.intervened as u64);
         out.wheels(&p.pose, c.projection_distance_m, &c.calibration)
     }
 

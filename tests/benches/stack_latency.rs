@@ -127,26 +127,33 @@ fn parent() {
             config.admin_addr = "127.0.0.1:0".parse().unwrap();
             config.zenoh = endpoints(Some(&endpoint), None, low_latency);
             let server = tokio.block_on(PolicyServer::start(config)).unwrap();
-            // The raw echo lives in the server's process, on a session of its own.
+            // The raw echo lives in the server's process, on a session of its own, and
+            // answers from a thread of its own as the server answers from its worker.
             let echo = open_session(&endpoints(
                 Some("tcp/127.0.0.1:0"),
                 Some(&endpoint),
                 low_latency,
             ))
             .unwrap();
-            let replier = echo.clone();
+            let (ping_tx, pings) = mpsc::channel::<(String, zenoh::bytes::ZBytes)>();
             let _echo = echo
                 .declare_subscriber(format!("hcswarm/{SWARM}/ping/*"))
                 .callback(move |sample| {
                     let key = sample.key_expr().as_str().replace("/ping/", "/pong/");
-                    let _ = replier
-                        .put(key, sample.payload().clone())
-                        .congestion_control(zenoh::qos::CongestionControl::Block)
-                        .express(true)
-                        .wait();
+                    let _ = ping_tx.send((key, sample.payload().clone()));
                 })
                 .wait()
                 .unwrap();
+            let replier = echo.clone();
+            let echo_thread = std::thread::spawn(move || {
+                for (key, payload) in pings {
+                    let _ = replier
+                        .put(key, payload)
+                        .congestion_control(zenoh::qos::CongestionControl::Block)
+                        .express(true)
+                        .wait();
+                }
+            });
             let out = std::process::Command::new(std::env::current_exe().unwrap())
                 .env(
                     CHILD_ENV,
@@ -177,6 +184,9 @@ fn parent() {
                 tot99 / raw99
             );
             tokio.block_on(server.shutdown());
+            drop(_echo);
+            drop(echo);
+            let _ = echo_thread.join();
         }
     }
 }
@@ -235,21 +245,44 @@ fn child(args: &str) {
                     .express(true)
                     .wait()
                     .unwrap();
-                let pong = session
+                // Received as the runtime receives its actions: a callback into a channel.
+                let (pong_tx, pongs) = mpsc::channel::<u64>();
+                let _pong = session
                     .declare_subscriber(format!("hcswarm/{SWARM}/pong/robot-{i}"))
+                    .callback(move |sample| {
+                        let bytes = sample.payload().to_bytes();
+                        let seq = u64::from_le_bytes(bytes[..8].try_into().unwrap());
+                        let _ = pong_tx.send(seq);
+                    })
                     .wait()
                     .unwrap();
                 while !ping.matching_status().wait().unwrap().matching() {
                     std::thread::sleep(Duration::from_millis(10));
                 }
-                let mut next = start_at;
+                // Robots tick out of phase, spread over the period, as the runtimes below.
+                let mut next = start_at + period * i as u32 / ROBOTS as u32;
                 let mut got = 0;
-                while got < per_robot + 5 {
+                let mut payload = payload;
+                for seq in 0u64.. {
+                    if got >= per_robot + 5 {
+                        break;
+                    }
                     std::thread::sleep(next.saturating_duration_since(Instant::now()));
                     next += period;
+                    payload[..8].copy_from_slice(&seq.to_le_bytes());
                     let t = Instant::now();
                     ping.put(payload.clone()).wait().unwrap();
-                    if pong.recv_timeout(Duration::from_secs(1)).unwrap().is_some() {
+                    // Wait for this ping's echo; an echo of an earlier one is not it.
+                    let deadline = t + Duration::from_secs(1);
+                    let answered = loop {
+                        match pongs.recv_timeout(deadline.saturating_duration_since(Instant::now()))
+                        {
+                            Ok(s) if s == seq => break true,
+                            Ok(_) => continue,
+                            Err(_) => break false,
+                        }
+                    };
+                    if answered {
                         got += 1;
                         if got > 5 {
                             tx.send(t.elapsed()).unwrap();
@@ -269,7 +302,8 @@ fn child(args: &str) {
     }
     drop(session);
 
-    // The runtimes.
+    // The runtimes, out of phase in the same pattern.
+    let start_at = Instant::now() + Duration::from_secs(2);
     let task = TaskConfig::new(Task::Navigation, ROBOTS);
     let env = Env::new(task.clone(), 1).unwrap();
     let stop = Arc::new(AtomicBool::new(false));
@@ -289,7 +323,7 @@ fn child(args: &str) {
             let stop = stop.clone();
             std::thread::spawn(move || {
                 let mut runtime = Runtime::connect(config).unwrap();
-                adapter.next = Instant::now() + Duration::from_millis(500);
+                adapter.next = start_at + period * i as u32 / ROBOTS as u32;
                 runtime.run(&mut adapter, &stop).unwrap();
                 let l = runtime.latencies();
                 (

@@ -11,9 +11,10 @@ use hcswarm_policy_server::{PolicyServer, ServerConfig};
 use hcswarm_runtime::{Runtime, RuntimeConfig, RuntimeReport};
 use hcswarm_sim::TaskConfig;
 use hcswarm_transport::{ZenohEndpoints, free_loopback_port, open_session};
+use std::net::SocketAddr;
 use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicBool, Ordering};
-use std::sync::{Arc, Mutex};
+use std::sync::{Arc, Mutex, mpsc};
 use std::thread::JoinHandle;
 use std::time::{Duration, Instant};
 use zenoh::Wait;
@@ -44,6 +45,8 @@ struct Swarm {
     stop: Arc<AtomicBool>,
     runtimes: Vec<JoinHandle<RuntimeReport>>,
     node: Option<JoinHandle<SimNodeReport>>,
+    /// Each runtime's Prometheus address, as it comes up.
+    metrics: mpsc::Receiver<(String, SocketAddr)>,
 }
 
 impl Swarm {
@@ -65,6 +68,7 @@ impl Swarm {
         .unwrap();
         let keys = SwarmKeys::new(SWARM).unwrap();
         let bus = Arc::new(Mutex::new(Bus::default()));
+        let (metrics_tx, metrics_rx) = mpsc::channel();
         let b = bus.clone();
         let wheels = hub
             .declare_subscriber(keys.all_robots(RobotTopic::Wheels))
@@ -96,6 +100,7 @@ impl Swarm {
             stop: Arc::new(AtomicBool::new(false)),
             runtimes: Vec::new(),
             node: None,
+            metrics: metrics_rx,
         };
         swarm.start_server();
         let task = TaskConfig::new(Task::Navigation, 3);
@@ -108,9 +113,12 @@ impl Swarm {
             let mut config = RuntimeConfig::new(SWARM, &robot, task.clone(), swarm.peer());
             config.action_deadline = Duration::from_millis(150);
             config.sense_timeout = Duration::from_secs(3);
+            config.metrics_addr = Some("127.0.0.1:0".parse().unwrap());
             let stop = swarm.stop.clone();
+            let metrics = metrics_tx.clone();
             swarm.runtimes.push(std::thread::spawn(move || {
                 let mut runtime = Runtime::connect(config).unwrap();
+                let _ = metrics.send((robot.clone(), runtime.metrics_addr().unwrap()));
                 let mut adapter = SimAdapter::new(runtime.session(), SWARM, &robot).unwrap();
                 runtime.run(&mut adapter, &stop).unwrap()
             }));
@@ -270,6 +278,33 @@ fn malformed_messages_are_dropped_and_counted_and_nobody_stops() {
             .wait()
             .unwrap();
     }
+    // Robot 1's Prometheus metrics count the two bad messages it got, while it drives.
+    let addresses: std::collections::HashMap<String, SocketAddr> =
+        (0..3).map(|_| swarm.metrics.recv().unwrap()).collect();
+    let injected_at = swarm.tick();
+    swarm.wait_for_tick(injected_at + 5);
+    let text = reqwest::blocking::get(format!("http://{}/metrics", addresses["robot-1"]))
+        .unwrap()
+        .text()
+        .unwrap();
+    let value = |series: &str| -> f64 {
+        text.lines()
+            .find_map(|l| l.strip_prefix(series))
+            .unwrap_or_else(|| panic!("no {series} in\n{text}"))
+            .trim()
+            .parse()
+            .unwrap()
+    };
+    assert!(
+        value(r#"hcswarm_runtime_dropped_total{robot="robot-1"}"#) >= 2.0,
+        "{text}"
+    );
+    assert!(
+        value(r#"hcswarm_runtime_ticks_total{robot="robot-1"}"#) >= 10.0,
+        "{text}"
+    );
+    assert_eq!(value(r#"hcswarm_runtime_stopped{robot="robot-1"}"#), 0.0);
+    assert!(text.contains(r#"hcswarm_runtime_stage_seconds_count{robot="robot-1",stage="total"}"#));
     let (node, reports, _) = swarm.finish();
     assert!(node.episodes[0].success);
     assert!(node.dropped >= 1, "the node counts the bad wheel command");

@@ -537,8 +537,9 @@ mod tests {
             link.connections() == 1 && link.sensors().is_some()
         });
         assert_eq!(link.down(), None);
+        // The link sees the drop and reconnects by itself (often within a millisecond, too
+        // fast to catch it down: the second connection is the proof).
         emu.drop_links();
-        wait_for("the drop to be seen", || link.down().is_some());
         wait_for("the reconnection", || {
             link.connections() == 2 && link.down().is_none()
         });

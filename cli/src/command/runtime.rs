@@ -49,6 +49,9 @@ pub struct RuntimeArgs {
     /// E-puck2, Navigation: the target region, `X,Y,RADIUS` in metres, arena frame.
     #[arg(long, value_parser = parse_target)]
     pub target: Option<TargetPercept>,
+    /// Serve Prometheus metrics on `http://ADDR/metrics` [default: not served].
+    #[arg(long)]
+    pub metrics_addr: Option<std::net::SocketAddr>,
     /// Longest wait for an action, ms [default: half the control period, 50].
     #[arg(long)]
     pub action_deadline_ms: Option<u64>,
@@ -76,6 +79,9 @@ pub fn run(args: RuntimeArgs) -> Result<()> {
     };
     if args.config.is_some() {
         config.robot = args.robot.clone();
+    }
+    if args.metrics_addr.is_some() {
+        config.metrics_addr = args.metrics_addr;
     }
     if let Some(ms) = args.action_deadline_ms {
         if ms == 0 {

@@ -17,7 +17,8 @@ type StageLabel = Vec<(&'static str, &'static str)>;
 /// Every metric of one runtime, registered once.
 pub struct RuntimeMetrics {
     registry: Registry,
-    stage_seconds: Family<StageLabel, Histogram>,
+    /// One histogram per stage, in `Stage` order, resolved from the family once.
+    stage_seconds: Vec<Histogram>,
     pub ticks: Counter,
     pub stopped_ticks: Counter,
     pub sense_failures: Counter,
@@ -43,6 +44,14 @@ impl RuntimeMetrics {
             "Latency of each stage of the control loop (sense, policy, filter, actuate, loop, total)",
             stage_seconds.clone(),
         );
+        let stage_seconds = Stage::ALL
+            .iter()
+            .map(|s| {
+                stage_seconds
+                    .get_or_create(&vec![("stage", s.name())])
+                    .clone()
+            })
+            .collect();
         let counter = |registry: &mut Registry, name: &str, help: &str| {
             let c = Counter::default();
             registry.register(name, help, c.clone());
@@ -95,9 +104,7 @@ impl RuntimeMetrics {
 
     /// Records `ns` nanoseconds for `stage`.
     pub fn observe(&self, stage: Stage, ns: u64) {
-        self.stage_seconds
-            .get_or_create(&vec![("stage", stage.name())])
-            .observe(ns as f64 * 1e-9);
+        self.stage_seconds[stage as usize].observe(ns as f64 * 1e-9);
     }
 
     /// The text exposition format.

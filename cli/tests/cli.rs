@@ -366,10 +366,12 @@ fn train_refuses_bad_configs_with_the_reason() {
         stderr(&bad_task)
     );
 
-    let hcmarl = hcswarm(&["train", "--algo", "hcmarl", "--out", out]);
+    let heads = dir.path().join("heads.toml");
+    std::fs::write(&heads, "algo = \"hcmarl\"\n[consensus]\nheads = 3\n").unwrap();
+    let hcmarl = hcswarm(&["train", "--config", heads.to_str().unwrap(), "--out", out]);
     assert!(!hcmarl.status.success());
     assert!(
-        stderr(&hcmarl).contains("not implemented yet"),
+        stderr(&hcmarl).contains("consensus.heads (3) must divide consensus.size (16)"),
         "{}",
         stderr(&hcmarl)
     );

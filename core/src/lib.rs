@@ -6,6 +6,7 @@
 //!   [`OBSERVATION_LAYOUT_VERSION`], its inverse [`decode_observation`], and
 //!   [`encode_global_state`] for the critic.
 //! - [`finite_difference`] and [`VelocityEstimator`]: velocities from measured poses.
+//! - [`ObservationHistory`]: the history rule of consensus models, shared by trainer and server.
 //! - [`ObservationMsg`], [`ActionMsg`] and the other [`WireMessage`]s, and [`SwarmKeys`].
 //!
 //! ```
@@ -17,6 +18,7 @@
 //! ```
 
 pub mod geometry;
+pub mod history;
 pub mod keys;
 pub mod kinematics;
 pub mod messages;
@@ -29,6 +31,7 @@ pub use geometry::{
     Isometry2, Obstacle, Point, Point2, Pose2, PoseExt, UnitComplex, Vec2, Vector2, centroid,
     is_finite, pose, unit_vector,
 };
+pub use history::ObservationHistory;
 pub use keys::{InvalidChunk, RobotTopic, SwarmKeys, check_chunk};
 pub use kinematics::{
     Calibration, DEFAULT_PROJECTION_DISTANCE_M, Twist, WheelSpeeds, action_to_twist,

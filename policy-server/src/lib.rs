@@ -9,14 +9,13 @@
 
 pub mod admin;
 mod engine;
-mod history;
 mod metrics;
 mod repository;
 mod service;
 
 pub use engine::{BatchInput, BatchOutput, Engine, EngineError};
+pub use hcswarm_core::ObservationHistory;
 pub use hcswarm_transport::{ZenohEndpoints, free_loopback_port, zenoh_config};
-pub use history::ObservationHistory;
 pub use metrics::{DropReason, Metrics};
 pub use repository::{BundleId, IndexEntry, Repository, RepositoryError, RepositoryState};
 pub use service::{ActiveBundle, MAX_BATCH, ServiceShared};

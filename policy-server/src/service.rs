@@ -7,9 +7,9 @@
 //! once per batch, so a swap never splits a batch and queued observations survive it.
 
 use crate::engine::{BatchInput, Engine};
-use crate::history::ObservationHistory;
 use crate::metrics::{DropReason, Metrics};
 use arc_swap::ArcSwapOption;
+use hcswarm_core::ObservationHistory;
 use hcswarm_core::{
     ActionMsg, OBSERVATION_LAYOUT_VERSION, ObservationMsg, RobotTopic, SwarmKeys, WIRE_VERSION,
     WireError, WireMessage,

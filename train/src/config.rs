@@ -2,6 +2,7 @@
 
 use hcswarm_bundle::onnx::Activation;
 use hcswarm_core::Task;
+use hcswarm_sim::TaskConfig;
 use serde::{Deserialize, Serialize};
 use std::path::Path;
 
@@ -11,9 +12,9 @@ use std::path::Path;
 pub enum Algorithm {
     /// Multi-agent PPO: shared actor, centralised critic.
     Mappo,
-    /// Hierarchical consensus MARL (not in this trainer yet).
+    /// Hierarchical consensus MARL: MAPPO with a consensus from each robot's own history.
     Hcmarl,
-    /// Heterogeneous-agent PPO (not in this trainer yet).
+    /// Heterogeneous-agent PPO: one actor per agent index, updated in a random order.
     Happo,
 }
 
@@ -128,6 +129,68 @@ pub struct TrainConfig {
     pub checkpoint_every: usize,
     /// Deterministic evaluation episodes run after training and recorded in the bundle.
     pub eval_episodes: usize,
+    /// Threads that compute each minibatch's gradients (each on a shard of the minibatch;
+    /// results depend on this number, not on timing).
+    pub threads: usize,
+    /// HC-MARL's consensus (ignored by the other algorithms).
+    pub consensus: ConsensusConfig,
+}
+
+/// HC-MARL's consensus builders and attention fusion (DESIGN.md, "The algorithm"). Defaults
+/// are the DINO/COLA reference values where they exist.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct ConsensusConfig {
+    /// Classes per layer (K).
+    pub classes: usize,
+    /// Hierarchy layers (L); layer m reads m observations of the robot's own history.
+    pub layers: usize,
+    /// Steps between the observations a layer reads (s); the history is `(L - 1) s + 1` rows.
+    pub stride: usize,
+    /// Size of the fused consensus vector the actor reads (C).
+    pub size: usize,
+    /// Attention heads; must divide `size`.
+    pub heads: usize,
+    /// Hidden units of each layer's student and teacher MLP.
+    pub hidden: usize,
+    /// Student softmax temperature.
+    pub student_temperature: f32,
+    /// Teacher softmax temperature.
+    pub teacher_temperature: f32,
+    /// Momentum of the teacher's output centre.
+    pub center_momentum: f32,
+    /// Teacher EMA momentum at the start; it rises to 1 on a cosine schedule over the run.
+    pub teacher_momentum: f32,
+    /// Adam learning rate of the students (the builders' own optimiser).
+    pub lr: f64,
+    /// Passes of the DINO loss over each rollout's stored batch, after the PPO epochs.
+    pub epochs: usize,
+}
+
+impl Default for ConsensusConfig {
+    fn default() -> Self {
+        Self {
+            classes: 4,
+            layers: 3,
+            stride: 4,
+            size: 16,
+            heads: 2,
+            hidden: 64,
+            student_temperature: 0.1,
+            teacher_temperature: 0.04,
+            center_momentum: 0.9,
+            teacher_momentum: 0.996,
+            lr: 5e-4,
+            epochs: 1,
+        }
+    }
+}
+
+impl ConsensusConfig {
+    /// Rows of history the consensus reads (`(L - 1) s + 1`).
+    pub fn history(&self) -> usize {
+        (self.layers - 1) * self.stride + 1
+    }
 }
 
 impl Default for TrainConfig {
@@ -164,6 +227,8 @@ impl Default for TrainConfig {
             log_std_init: -0.5,
             checkpoint_every: 50,
             eval_episodes: 20,
+            threads: 2,
+            consensus: ConsensusConfig::default(),
         }
     }
 }
@@ -180,8 +245,6 @@ pub enum ConfigError {
     Parse { path: String, message: String },
     #[error("invalid config: {0}")]
     Invalid(String),
-    #[error("--algo {0} is not implemented yet; this trainer runs mappo")]
-    Unsupported(&'static str),
 }
 
 impl TrainConfig {
@@ -218,9 +281,6 @@ impl TrainConfig {
     /// Checks every value; the message names the key and the accepted range.
     pub fn validate(&self) -> Result<(), ConfigError> {
         let bad = |msg: String| Err(ConfigError::Invalid(msg));
-        if self.algo != Algorithm::Mappo {
-            return Err(ConfigError::Unsupported(self.algo.name()));
-        }
         if !(1..=32).contains(&self.agents) {
             return bad(format!("agents must be 1 to 32, got {}", self.agents));
         }
@@ -283,7 +343,31 @@ impl TrainConfig {
         if self.checkpoint_every == 0 {
             return bad("checkpoint_every must be at least 1".into());
         }
+        if !(1..=64).contains(&self.threads) {
+            return bad(format!("threads must be 1 to 64, got {}", self.threads));
+        }
+        if self.algo == Algorithm::Hcmarl {
+            self.consensus.validate()?;
+        }
         Ok(())
+    }
+
+    /// Actor networks the run trains: one per agent index for HAPPO, one shared otherwise.
+    pub fn actor_count(&self) -> usize {
+        if self.algo == Algorithm::Happo {
+            self.agents
+        } else {
+            1
+        }
+    }
+
+    /// Size of the consensus vector the actor reads (0 without a consensus).
+    pub fn consensus_size(&self) -> usize {
+        if self.algo == Algorithm::Hcmarl {
+            self.consensus.size
+        } else {
+            0
+        }
     }
 
     /// Env-steps collected per update.
@@ -294,6 +378,67 @@ impl TrainConfig {
     /// Updates the run makes.
     pub fn updates(&self) -> usize {
         (self.steps / self.batch_env_steps() as u64) as usize
+    }
+}
+
+/// The simulator configuration a training config asks for.
+pub fn task_config(config: &TrainConfig) -> TaskConfig {
+    let mut task = TaskConfig::new(config.task, config.agents);
+    if config.episode_limit > 0 {
+        task.episode_limit = config.episode_limit;
+    }
+    if config.invariant_shaping {
+        // Exactly potential-based shaping for the discount the trainer uses.
+        task.progress_discount = config.gamma;
+    }
+    task
+}
+
+impl ConsensusConfig {
+    /// Checks every value; the message names the key (`consensus.KEY`).
+    pub fn validate(&self) -> Result<(), ConfigError> {
+        let bad = |msg: String| Err(ConfigError::Invalid(msg));
+        for (name, v, max) in [
+            ("classes", self.classes, 256),
+            ("layers", self.layers, 32),
+            ("stride", self.stride, 256),
+            ("size", self.size, 1024),
+            ("heads", self.heads, 64),
+            ("hidden", self.hidden, 4096),
+            ("epochs", self.epochs, 100),
+        ] {
+            if !(1..=max).contains(&v) {
+                return bad(format!("consensus.{name} must be 1 to {max}, got {v}"));
+            }
+        }
+        if !self.size.is_multiple_of(self.heads) {
+            return bad(format!(
+                "consensus.heads ({}) must divide consensus.size ({})",
+                self.heads, self.size
+            ));
+        }
+        for (name, v) in [
+            ("student_temperature", self.student_temperature),
+            ("teacher_temperature", self.teacher_temperature),
+        ] {
+            if !(v.is_finite() && v > 0.0) {
+                return bad(format!(
+                    "consensus.{name} must be a positive number, got {v}"
+                ));
+            }
+        }
+        for (name, v) in [
+            ("center_momentum", self.center_momentum),
+            ("teacher_momentum", self.teacher_momentum),
+        ] {
+            if !(0.0..=1.0).contains(&v) {
+                return bad(format!("consensus.{name} must be in [0, 1], got {v}"));
+            }
+        }
+        if !(self.lr.is_finite() && self.lr > 0.0 && self.lr < 1.0) {
+            return bad(format!("consensus.lr must be in (0, 1), got {}", self.lr));
+        }
+        Ok(())
     }
 }
 
@@ -336,7 +481,11 @@ mod tests {
         assert!(error("clip = nan").contains("clip must be a positive number"));
         assert!(error("hidden = []").contains("hidden"));
         assert!(error("steps = 10").contains("at least one rollout"));
-        assert!(error("algo = \"hcmarl\"").contains("not implemented yet"));
+        let hcmarl = "algo = \"hcmarl\"\n[consensus]\n";
+        assert!(error(&format!("{hcmarl}heads = 3")).contains("consensus.heads (3) must divide"));
+        assert!(error(&format!("{hcmarl}classes = 0")).contains("consensus.classes"));
+        assert!(error(&format!("{hcmarl}teacher_momentum = 1.5")).contains("teacher_momentum"));
+        assert!(error(&format!("{hcmarl}tau = 1.0")).contains("tau"));
         assert!(error("agents = \"three\"").contains("agents"));
     }
 }

@@ -1,11 +1,12 @@
-//! Export of a trained policy as a model bundle (DESIGN.md's contract): `actor.onnx` and
-//! `manifest.json` with checksums. MAPPO bundles have no consensus model.
+//! Export of a trained policy as a model bundle (DESIGN.md's contract): `manifest.json` with
+//! checksums, `actor.onnx` (MAPPO, HC-MARL) or `actor_<i>.onnx` per agent index (HAPPO), and
+//! for HC-MARL `consensus.onnx`, whose output the actor reads beside the observation.
 
 use crate::TrainError;
 use crate::checkpoint::Checkpoint;
+use crate::config::task_config;
 use crate::eval::EvalReport;
-use crate::mappo::task_config;
-use hcswarm_bundle::onnx::{OPSET, actor_onnx};
+use hcswarm_bundle::onnx::{OPSET, actor_onnx, consensus_onnx};
 use hcswarm_bundle::{
     ACTION_MEANING, ActionSpec, FORMAT_VERSION, Manifest, ObservationSpec, TrainingRecord,
     write_bundle,
@@ -62,9 +63,13 @@ pub fn manifest(
             meaning: ACTION_MEANING.into(),
             projection_distance_m: task.projection_distance_m,
         },
-        history: 1,
-        consensus: None,
-        actors: 1,
+        history: if ckpt.consensus.is_some() {
+            c.consensus.history()
+        } else {
+            1
+        },
+        consensus: ckpt.consensus_net().map(|net| net.spec),
+        actors: c.actor_count(),
         algorithm: c.algo.name().into(),
         hyperparameters,
         training: TrainingRecord {
@@ -87,10 +92,18 @@ pub fn export_bundle(
     evaluation: &[EvalReport],
 ) -> Result<Manifest, TrainError> {
     let manifest = manifest(ckpt, id, evaluation)?;
-    let actor = actor_onnx(manifest.observation.size, None, &ckpt.actor_mlp());
-    Ok(write_bundle(
-        dir,
-        manifest,
-        &[("actor.onnx", actor.as_slice())],
-    )?)
+    let obs_dim = manifest.observation.size;
+    let consensus_size = manifest.consensus.as_ref().map(|c| c.size);
+    let mut files: Vec<(String, Vec<u8>)> = Vec::new();
+    if let Some(net) = ckpt.consensus_net() {
+        files.push(("consensus.onnx".into(), consensus_onnx(&net)));
+    }
+    for (name, (mean, _)) in manifest.actor_files().into_iter().zip(ckpt.actor_parts()) {
+        files.push((name, actor_onnx(obs_dim, consensus_size, &mean)));
+    }
+    let refs: Vec<(&str, &[u8])> = files
+        .iter()
+        .map(|(n, b)| (n.as_str(), b.as_slice()))
+        .collect();
+    Ok(write_bundle(dir, manifest, &refs)?)
 }

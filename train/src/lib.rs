@@ -1,22 +1,29 @@
-//! Training for hcswarm: MAPPO on the batched simulator with burn, evaluation, and export of
-//! trained policies as model bundles.
+//! Training for hcswarm: MAPPO, HAPPO and HC-MARL on the batched simulator with burn,
+//! evaluation, and export of trained policies as model bundles.
 //!
-//! A run is a [`Trainer`] stepping updates (rollout, then PPO epochs); [`run::train`] drives it
-//! with checkpoints, metrics and export; [`eval`] scores a policy on seeded episodes.
+//! A run is a [`Trainer`] stepping updates (rollout, then the algorithm's update);
+//! [`run::train`] drives it with checkpoints, metrics and export; [`eval`] scores a policy on
+//! seeded episodes. What varies by algorithm is in one module each: [`mappo`] (one shared
+//! actor; HC-MARL's update too), [`happo`] (one actor per agent index, sequential), [`hcmarl`]
+//! (the consensus HC-MARL adds to MAPPO); [`ppo`] and [`trainer`] are what they share.
 
 pub mod checkpoint;
 pub mod config;
 pub mod eval;
 pub mod export;
+pub mod happo;
+pub mod hcmarl;
 pub mod mappo;
 pub mod nets;
 pub mod plot;
+pub mod ppo;
 pub mod rollout;
 pub mod run;
+pub mod trainer;
 pub mod value_norm;
 
-pub use config::{Algorithm, ConfigError, TrainConfig};
-pub use mappo::{Trainer, TrainerState, UpdateMetrics};
+pub use config::{Algorithm, ConfigError, ConsensusConfig, TrainConfig, task_config};
+pub use trainer::{Trainer, TrainerState, UpdateMetrics};
 
 /// Why training, export or evaluation failed.
 #[derive(Debug, thiserror::Error)]

@@ -160,35 +160,36 @@ pub struct Actor {
 }
 
 impl Actor {
+    /// Actor number `index` (0 for a shared actor; HAPPO's agent index otherwise) reading
+    /// `input_dim` values (the observation, plus the consensus for HC-MARL).
     pub fn new(
-        obs_dim: usize,
+        input_dim: usize,
         hidden: &[usize],
         activation: Activation,
         log_std_init: f32,
+        index: usize,
         rng: &mut ChaCha8Rng,
         device: &Device,
     ) -> Self {
-        let sizes = layer_sizes(obs_dim, hidden, ACTION_DIM);
+        let sizes = layer_sizes(input_dim, hidden, ACTION_DIM);
+        let (mean_id, log_std_id) = actor_ids(index);
         Self {
-            mean: MlpNet::new(&sizes, activation, true, 0.01, ACTOR_ID, rng, device),
-            log_std: Self::log_std_param(&[log_std_init; ACTION_DIM], device),
+            mean: MlpNet::new(&sizes, activation, true, 0.01, mean_id, rng, device),
+            log_std: Self::log_std_param(&[log_std_init; ACTION_DIM], log_std_id, device),
         }
     }
 
-    /// Rebuilds an actor from its mean network and log standard deviations.
-    pub fn from_parts(mean: &Mlp, log_std: &[f32], device: &Device) -> Self {
+    /// Rebuilds actor number `index` from its mean network and log standard deviations.
+    pub fn from_parts(mean: &Mlp, log_std: &[f32], index: usize, device: &Device) -> Self {
+        let (mean_id, log_std_id) = actor_ids(index);
         Self {
-            mean: MlpNet::from_bundle(mean, ACTOR_ID, device),
-            log_std: Self::log_std_param(log_std, device),
+            mean: MlpNet::from_bundle(mean, mean_id, device),
+            log_std: Self::log_std_param(log_std, log_std_id, device),
         }
     }
 
-    fn log_std_param(values: &[f32], device: &Device) -> Param<Tensor<1>> {
-        param(
-            LOG_STD_ID,
-            TensorData::new(values.to_vec(), [values.len()]),
-            device,
-        )
+    fn log_std_param(values: &[f32], id: u64, device: &Device) -> Param<Tensor<1>> {
+        param(id, TensorData::new(values.to_vec(), [values.len()]), device)
     }
 
     /// The deterministic action (the mean) of each row of `obs`.
@@ -204,6 +205,8 @@ pub struct Critic {
 }
 
 impl Critic {
+    /// A critic reading `state_dim` values (the global state, plus the team's mean consensus
+    /// for HC-MARL).
     pub fn new(
         state_dim: usize,
         hidden: &[usize],
@@ -228,18 +231,31 @@ impl Critic {
 /// Actions are the planar velocity of the projected point, two numbers.
 pub const ACTION_DIM: usize = 2;
 
-// Fixed parameter ids, so a checkpoint's optimiser state finds its parameters again.
+// Fixed parameter ids, so a checkpoint's optimiser state finds its parameters again. Actor k
+// (HAPPO) is offset by k * ACTOR_STRIDE; actor 0 keeps the ids of the first format.
 const ACTOR_ID: u64 = 1_000;
 const LOG_STD_ID: u64 = 1_999;
+const ACTOR_STRIDE: u64 = 100_000;
 const CRITIC_ID: u64 = 2_000;
+/// First id of HC-MARL's consensus parameters (students, then attention).
+pub(crate) const CONSENSUS_ID: u64 = 10_000;
+
+fn actor_ids(index: usize) -> (u64, u64) {
+    let offset = index as u64 * ACTOR_STRIDE;
+    (ACTOR_ID + offset, LOG_STD_ID + offset)
+}
 
 /// A trainable parameter with a fixed id.
-fn param<const D: usize>(id: u64, data: TensorData, device: &Device) -> Param<Tensor<D>> {
+pub(crate) fn param<const D: usize>(
+    id: u64,
+    data: TensorData,
+    device: &Device,
+) -> Param<Tensor<D>> {
     let (_, value, mapper) = Param::<Tensor<D>>::from_data(data, device).consume();
     Param::from_mapped_value(ParamId::from(id), value, mapper)
 }
 
-fn layer_sizes(input: usize, hidden: &[usize], output: usize) -> Vec<usize> {
+pub(crate) fn layer_sizes(input: usize, hidden: &[usize], output: usize) -> Vec<usize> {
     std::iter::once(input)
         .chain(hidden.iter().copied())
         .chain(std::iter::once(output))

@@ -32,6 +32,14 @@ pub struct Rollout {
     pub advantages: Vec<f32>,
     /// `[T, B]` returns (advantage + value), filled by [`Rollout::compute_advantages`].
     pub returns: Vec<f32>,
+    /// Rows of history per robot (HC-MARL; 0 otherwise).
+    pub history: usize,
+    /// Consensus layers (HC-MARL; 0 otherwise).
+    pub layers: usize,
+    /// `[T, B, N, H, obs_dim]` each robot's history, row 0 newest (HC-MARL).
+    pub histories: Vec<f32>,
+    /// `[T, B, N, L]` the class of each layer each robot acted on (HC-MARL).
+    pub classes: Vec<u8>,
 }
 
 /// How a step left its episode.
@@ -47,9 +55,22 @@ pub enum StepEnd {
 }
 
 impl Rollout {
-    pub fn new(steps: usize, envs: usize, agents: usize, obs_dim: usize, state_dim: usize) -> Self {
+    /// A buffer; `consensus` is `(history rows, layers)` for HC-MARL.
+    pub fn new(
+        steps: usize,
+        envs: usize,
+        agents: usize,
+        obs_dim: usize,
+        state_dim: usize,
+        consensus: Option<(usize, usize)>,
+    ) -> Self {
         let tb = steps * envs;
+        let (history, layers) = consensus.unwrap_or((0, 0));
         Self {
+            history,
+            layers,
+            histories: vec![0.0; tb * agents * history * obs_dim],
+            classes: vec![0; tb * agents * layers],
             steps,
             envs,
             agents,
@@ -107,7 +128,7 @@ mod tests {
     use super::*;
 
     fn rollout(rewards: &[f32], values: &[f32], ends: &[StepEnd], last: f32) -> Rollout {
-        let mut r = Rollout::new(rewards.len(), 1, 1, 1, 1);
+        let mut r = Rollout::new(rewards.len(), 1, 1, 1, 1, None);
         r.rewards.copy_from_slice(rewards);
         r.values.copy_from_slice(values);
         r.ends.copy_from_slice(ends);

@@ -1,14 +1,16 @@
 //! A training run on disk: `DIR/config.toml`, `DIR/metrics.csv` (one row per update),
 //! `DIR/checkpoint.mpk`, and after the last update `DIR/eval.json`, `DIR/bundle/` and
-//! `DIR/learning_curve.svg`.
+//! `DIR/learning_curve.svg`; HC-MARL runs add `DIR/consensus.csv` (class usage and agreement
+//! per layer and update) and `DIR/agreement_curve.svg`.
 
 use crate::TrainError;
 use crate::checkpoint::{CHECKPOINT_FILE, Checkpoint, io_error};
 use crate::config::TrainConfig;
+use crate::config::task_config;
 use crate::eval::{CheckpointPolicy, EvalReport, evaluate};
 use crate::export::{BundleId, export_bundle};
-use crate::mappo::{Trainer, UpdateMetrics, task_config};
 use crate::plot::{Curve, plot_learning_curves};
+use crate::trainer::{Trainer, UpdateMetrics};
 use burn::tensor::Device;
 use std::io::Write;
 use std::path::{Path, PathBuf};
@@ -37,6 +39,24 @@ pub const METRICS_COLUMNS: &[&str] = &[
     "critic_grad_norm",
     "actor_lr",
     "action_std",
+    "builder_s",
+    "dino_loss",
+    "teacher_momentum",
+    "classes_used",
+    "usage_entropy",
+    "agreement",
+    "agreement_chance",
+];
+
+/// Columns of `consensus.csv` (HC-MARL runs): one row per update and layer.
+pub const CONSENSUS_COLUMNS: &[&str] = &[
+    "update",
+    "env_steps",
+    "layer",
+    "classes_used",
+    "usage_entropy",
+    "agreement",
+    "agreement_chance",
 ];
 
 fn metrics_row(m: &UpdateMetrics) -> String {
@@ -63,6 +83,13 @@ fn metrics_row(m: &UpdateMetrics) -> String {
         m.critic_grad_norm,
         m.actor_lr,
         m.action_std,
+        m.builder_s,
+        m.dino_loss,
+        m.teacher_momentum,
+        m.classes_used,
+        m.usage_entropy,
+        m.agreement,
+        m.agreement_chance,
     ];
     v.iter()
         .map(|x| format!("{x}"))
@@ -118,24 +145,39 @@ pub fn train(
     let config_path = dir.join("config.toml");
     std::fs::write(&config_path, config.to_toml()).map_err(|e| io_error(&config_path, e))?;
 
+    let fresh = trainer.updates_done() == 0;
     let csv_path = dir.join("metrics.csv");
-    let fresh_csv = !csv_path.exists() || trainer.updates_done() == 0;
-    let mut csv = std::fs::OpenOptions::new()
-        .create(true)
-        .write(true)
-        .append(!fresh_csv)
-        .truncate(fresh_csv)
-        .open(&csv_path)
-        .map_err(|e| io_error(&csv_path, e))?;
-    if fresh_csv {
-        writeln!(csv, "{}", METRICS_COLUMNS.join(",")).map_err(|e| io_error(&csv_path, e))?;
-    }
+    let mut csv = open_csv(&csv_path, METRICS_COLUMNS, fresh)?;
+    let consensus_path = dir.join("consensus.csv");
+    let mut consensus_csv = match trainer.consensus() {
+        Some(_) => Some(open_csv(&consensus_path, CONSENSUS_COLUMNS, fresh)?),
+        None => None,
+    };
     while !trainer.finished() {
         let metrics = trainer.step()?;
         writeln!(csv, "{}", metrics_row(&metrics)).map_err(|e| io_error(&csv_path, e))?;
+        if let Some(file) = consensus_csv.as_mut() {
+            for (l, u) in metrics.layers.iter().enumerate() {
+                writeln!(
+                    file,
+                    "{},{},{},{},{},{},{}",
+                    metrics.update,
+                    metrics.env_steps,
+                    l + 1,
+                    u.classes_used,
+                    u.usage_entropy,
+                    u.agreement,
+                    u.agreement_chance
+                )
+                .map_err(|e| io_error(&consensus_path, e))?;
+            }
+        }
         on_update(&metrics, &config);
         if trainer.finished() || trainer.updates_done() % config.checkpoint_every == 0 {
             csv.flush().map_err(|e| io_error(&csv_path, e))?;
+            if let Some(file) = consensus_csv.as_mut() {
+                file.flush().map_err(|e| io_error(&consensus_path, e))?;
+            }
             Checkpoint::of(&trainer)
                 .map_err(|message| TrainError::Checkpoint {
                     path: ckpt_path.display().to_string(),
@@ -145,8 +187,36 @@ pub fn train(
         }
     }
     drop(csv);
+    drop(consensus_csv);
     let ckpt = Checkpoint::load(&ckpt_path)?;
     finish(&ckpt, dir)
+}
+
+/// Opens a CSV for appending, or starts it with its header when `fresh`, when it is missing, or
+/// when its header is another build's (the old file is kept beside it as `NAME.old`).
+fn open_csv(path: &Path, columns: &[&str], fresh: bool) -> Result<std::fs::File, TrainError> {
+    let header = columns.join(",");
+    let existing = std::fs::read_to_string(path).ok();
+    let same_header = existing
+        .as_deref()
+        .and_then(|t| t.lines().next())
+        .is_some_and(|h| h == header);
+    if !fresh && existing.is_some() && !same_header {
+        let old = path.with_extension("csv.old");
+        std::fs::rename(path, &old).map_err(|e| io_error(path, e))?;
+    }
+    let start = fresh || !same_header;
+    let mut file = std::fs::OpenOptions::new()
+        .create(true)
+        .write(true)
+        .append(!start)
+        .truncate(start)
+        .open(path)
+        .map_err(|e| io_error(path, e))?;
+    if start {
+        writeln!(file, "{header}").map_err(|e| io_error(path, e))?;
+    }
+    Ok(file)
 }
 
 /// Evaluates the checkpoint, exports its bundle and plots its curve.
@@ -182,6 +252,19 @@ fn finish(ckpt: &Checkpoint, dir: &Path) -> Result<RunSummary, TrainError> {
         "episode_return",
         &dir.join("learning_curve.svg"),
     )?;
+    if ckpt.consensus.is_some() {
+        let label = |what: &str| format!("{what} {} N={}", c.task, c.agents);
+        let agreement = Curve::from_metrics_csv(&dir.join("metrics.csv"), "agreement")?;
+        let chance = Curve::from_metrics_csv(&dir.join("metrics.csv"), "agreement_chance")?;
+        plot_learning_curves(
+            &[
+                (label("agreement"), vec![agreement]),
+                (label("chance"), vec![chance]),
+            ],
+            "agreement",
+            &dir.join("agreement_curve.svg"),
+        )?;
+    }
     Ok(RunSummary {
         dir: dir.to_owned(),
         bundle_dir,

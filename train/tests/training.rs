@@ -8,9 +8,9 @@ use hcswarm_core::Task;
 use hcswarm_train::checkpoint::{CHECKPOINT_FILE, Checkpoint};
 use hcswarm_train::eval::{CheckpointPolicy, evaluate};
 use hcswarm_train::export::{BundleId, export_bundle};
-use hcswarm_train::mappo::task_config;
 use hcswarm_train::nets::{Actor, to_vec};
 use hcswarm_train::run::train;
+use hcswarm_train::task_config;
 use hcswarm_train::{TrainConfig, Trainer};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -102,7 +102,7 @@ fn exported_actor_matches_the_burn_forward_pass_in_tract() {
         .map(|_| rng.random_range(-2.0..2.0))
         .collect();
     let plain = Device::flex();
-    let actor = Actor::from_parts(&ckpt.actor_mlp(), &ckpt.log_std, &plain);
+    let actor = Actor::from_parts(&ckpt.actor_mlp(), &ckpt.log_std, 0, &plain);
     let burn_out = to_vec(actor.act(Tensor::<2>::from_data(
         TensorData::new(input.clone(), [batch, obs_dim]),
         &plain,
@@ -159,7 +159,7 @@ fn resume_continues_from_the_checkpoint() {
     let restored = |fresh_optimisers: bool| {
         let mut state = saved.clone().into_state(&device()).unwrap();
         if fresh_optimisers {
-            state.actor_optim = AdamConfig::new().with_epsilon(first.adam_eps).init();
+            state.actor_optims = vec![AdamConfig::new().with_epsilon(first.adam_eps).init()];
             state.critic_optim = AdamConfig::new().with_epsilon(first.adam_eps).init();
         }
         Trainer::from_parts(longer.clone(), device(), state).unwrap()

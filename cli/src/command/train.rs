@@ -22,7 +22,8 @@ pub struct TrainArgs {
     /// the flags below override it.
     #[arg(long)]
     pub config: Option<PathBuf>,
-    /// Algorithm: mappo (hcmarl and happo are not in this trainer yet) [default: mappo].
+    /// Algorithm: mappo, happo (one actor per agent index) or hcmarl (MAPPO with the
+    /// hierarchical consensus; its keys are under [consensus] in --config) [default: mappo].
     #[arg(long)]
     pub algo: Option<Algorithm>,
     /// Task: predator-prey, rendezvous or navigation [default: rendezvous].
@@ -52,6 +53,9 @@ pub struct TrainArgs {
     /// without --config, the run's recorded config.toml is the base the flags override.
     #[arg(long)]
     pub resume: bool,
+    /// Threads computing each minibatch's gradients [default: 2].
+    #[arg(long)]
+    pub threads: Option<usize>,
     /// Print the full configuration and exit without training.
     #[arg(long)]
     pub print_config: bool,
@@ -85,6 +89,9 @@ pub fn run_train(args: TrainArgs) -> Result<()> {
     }
     if let Some(v) = args.envs {
         config.envs = v;
+    }
+    if let Some(v) = args.threads {
+        config.threads = v;
     }
     if args.safety_in_loop {
         config.safety_in_loop = true;
@@ -196,7 +203,7 @@ pub fn run_export(args: ExportArgs) -> Result<()> {
             evaluation.push(evaluate(
                 &mut policy,
                 &name,
-                hcswarm_train::mappo::task_config(&ckpt.config),
+                hcswarm_train::task_config(&ckpt.config),
                 args.episodes,
                 ckpt.config.seed + 1_000_003,
                 safety,
@@ -283,7 +290,7 @@ pub fn run_eval(args: EvalArgs) -> Result<()> {
                     ckpt.config.task
                 );
             }
-            let mut config = hcswarm_train::mappo::task_config(&ckpt.config);
+            let mut config = hcswarm_train::task_config(&ckpt.config);
             config.n_agents = args.agents.unwrap_or(ckpt.config.agents);
             (Box::new(CheckpointPolicy::new(&ckpt)), config)
         };

@@ -1,52 +1,72 @@
-//! End-to-end trainer throughput (rollout on the batched simulator + PPO update) with the
-//! default configuration, for 3, 5 and 10 robots. `HCSWARM_BENCH_UPDATES` sets the timed
-//! updates per setting (default 5), `HCSWARM_BENCH_TASKS` a comma-separated task list
-//! (default rendezvous,navigation). Each setting runs without and with the safety filter in
-//! the loop (`safety_in_loop`).
+//! End-to-end trainer throughput (rollout on the batched simulator + the algorithm's update)
+//! with the default configuration. Environment variables choose the settings:
+//! `HCSWARM_BENCH_UPDATES` timed updates per setting (default 5), `HCSWARM_BENCH_TASKS` tasks
+//! (default rendezvous,navigation), `HCSWARM_BENCH_AGENTS` team sizes (default 3,5,10),
+//! `HCSWARM_BENCH_ALGOS` algorithms (default mappo,happo,hcmarl), `HCSWARM_BENCH_THREADS`
+//! gradient threads (default 1,2), `HCSWARM_BENCH_SAFETY` filter in the loop (default off,on).
 
 use burn::tensor::Device;
 use hcswarm_core::Task;
+use hcswarm_train::config::Algorithm;
 use hcswarm_train::{TrainConfig, Trainer};
+
+fn list(name: &str, default: &str) -> Vec<String> {
+    std::env::var(name)
+        .unwrap_or(default.into())
+        .split(',')
+        .map(str::to_owned)
+        .collect()
+}
 
 fn main() {
     let updates: usize = std::env::var("HCSWARM_BENCH_UPDATES")
         .ok()
         .and_then(|v| v.parse().ok())
         .unwrap_or(5);
-    let tasks = std::env::var("HCSWARM_BENCH_TASKS").unwrap_or("rendezvous,navigation".into());
     println!(
-        "| task | N | filter in the loop | agent-steps/s | env-steps/s | rollout share | update (s) |"
+        "| algorithm | task | N | threads | filter in the loop | agent-steps/s | env-steps/s | rollout share | update (s) |"
     );
-    println!("|---|---|---|---|---|---|---|");
-    for task in tasks.split(',') {
+    println!("|---|---|---|---|---|---|---|---|---|");
+    for task in list("HCSWARM_BENCH_TASKS", "rendezvous,navigation") {
         let task: Task = task.parse().expect("a task name");
-        for (agents, safety_in_loop) in [3, 5, 10].into_iter().flat_map(|n| [(n, false), (n, true)])
-        {
-            let config = TrainConfig {
-                task,
-                agents,
-                steps: u64::MAX / 2,
-                safety_in_loop,
-                ..TrainConfig::default()
-            };
-            let mut trainer = Trainer::new(config, Device::flex().autodiff()).unwrap();
-            trainer.step().unwrap();
-            let (mut steps, mut rollout, mut update) = (0u64, 0.0, 0.0);
-            for _ in 0..updates {
-                let m = trainer.step().unwrap();
-                steps += (trainer.config().batch_env_steps()) as u64;
-                rollout += m.rollout_s;
-                update += m.update_s;
+        for agents in list("HCSWARM_BENCH_AGENTS", "3,5,10") {
+            let agents: usize = agents.parse().expect("a team size");
+            for algo in list("HCSWARM_BENCH_ALGOS", "mappo,happo,hcmarl") {
+                let algo: Algorithm = algo.parse().expect("an algorithm");
+                for threads in list("HCSWARM_BENCH_THREADS", "1,2") {
+                    let threads: usize = threads.parse().expect("a thread count");
+                    for safety in list("HCSWARM_BENCH_SAFETY", "off,on") {
+                        let safety_in_loop = safety == "on";
+                        let config = TrainConfig {
+                            algo,
+                            task,
+                            agents,
+                            threads,
+                            steps: u64::MAX / 2,
+                            safety_in_loop,
+                            ..TrainConfig::default()
+                        };
+                        let mut trainer = Trainer::new(config, Device::flex().autodiff()).unwrap();
+                        trainer.step().unwrap();
+                        let (mut steps, mut rollout, mut update) = (0u64, 0.0, 0.0);
+                        for _ in 0..updates {
+                            let m = trainer.step().unwrap();
+                            steps += (trainer.config().batch_env_steps()) as u64;
+                            rollout += m.rollout_s;
+                            update += m.update_s;
+                        }
+                        let secs = rollout + update;
+                        println!(
+                            "| {} | {task} | {agents} | {threads} | {safety} | {:.3e} | {:.3e} | {:.0} % | {:.3} |",
+                            algo.name(),
+                            (steps * agents as u64) as f64 / secs,
+                            steps as f64 / secs,
+                            100.0 * rollout / secs,
+                            update / updates as f64
+                        );
+                    }
+                }
             }
-            let secs = rollout + update;
-            println!(
-                "| {task} | {agents} | {} | {:.3e} | {:.3e} | {:.0} % | {:.3} |",
-                if safety_in_loop { "on" } else { "off" },
-                (steps * agents as u64) as f64 / secs,
-                steps as f64 / secs,
-                100.0 * rollout / secs,
-                update / updates as f64
-            );
         }
     }
 }

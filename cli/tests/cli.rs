@@ -527,6 +527,58 @@ fn train_export_eval_and_plot_as_a_user_runs_them() {
 }
 
 #[test]
+fn happo_and_hcmarl_bundles_evaluate_as_their_checkpoints() {
+    // `hcswarm eval` of the bundle runs the policy server's engine (tract; one actor per agent
+    // index for HAPPO, the consensus with the server's history rule for HC-MARL); of the run
+    // directory, the trainer's own networks (burn). Same episodes, same figures.
+    let dir = tempfile::tempdir().unwrap();
+    let config = dir.path().join("small.toml");
+    std::fs::write(
+        &config,
+        "envs = 8\nrollout = 16\nepochs = 1\neval_episodes = 2\n",
+    )
+    .unwrap();
+    for algo in ["happo", "hcmarl"] {
+        let run = dir.path().join(algo);
+        let run_s = run.to_str().unwrap();
+        let train = hcswarm(&[
+            "train",
+            "--config",
+            config.to_str().unwrap(),
+            "--algo",
+            algo,
+            "--task",
+            "navigation",
+            "--steps",
+            "384",
+            "--out",
+            run_s,
+        ]);
+        assert_success(&train);
+        let eval = |path: &str| {
+            let out = hcswarm(&["eval", path, "--episodes", "2", "--json"]);
+            assert_success(&out);
+            let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+            (
+                v[0]["steps_mean"].as_f64().unwrap(),
+                v[0]["collisions_mean"].as_f64().unwrap(),
+                v[0]["return_mean"].as_f64().unwrap(),
+            )
+        };
+        let bundle = eval(run.join("bundle").to_str().unwrap());
+        let checkpoint = eval(run_s);
+        assert_eq!(bundle.0, checkpoint.0, "{algo}: steps");
+        assert_eq!(bundle.1, checkpoint.1, "{algo}: collisions");
+        assert!(
+            (bundle.2 - checkpoint.2).abs() < 1e-3,
+            "{algo}: return {} vs {}",
+            bundle.2,
+            checkpoint.2
+        );
+    }
+}
+
+#[test]
 fn bundled_models_load_and_solve_their_task() {
     let models = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../models");
     let mut checked = 0;

@@ -16,7 +16,7 @@ mod service;
 pub use engine::{BatchInput, BatchOutput, Engine, EngineError};
 pub use hcswarm_core::ObservationHistory;
 pub use hcswarm_transport::{ZenohEndpoints, free_loopback_port, zenoh_config};
-pub use metrics::{DropReason, Metrics};
+pub use metrics::{DropReason, Hop, Metrics};
 pub use repository::{BundleId, IndexEntry, Repository, RepositoryError, RepositoryState};
 pub use service::{ActiveBundle, MAX_BATCH, ServiceShared};
 

@@ -36,12 +36,51 @@ impl DropReason {
     }
 }
 
+/// A hop of an observation through the server, timed by [`Metrics::hop`].
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Hop {
+    /// The robot's publish stamp to the subscriber callback (the two clocks of one host, or
+    /// of hosts synchronised by NTP/PTP: skew shows here).
+    Wire,
+    /// Callback to the worker taking it off the queue.
+    Queue,
+    /// Dequeue to the start of the batch's inference (history, batching).
+    Prepare,
+    /// Consensus and actor of the batch.
+    Inference,
+    /// End of inference to the action handed to Zenoh.
+    Publish,
+}
+
+impl Hop {
+    /// Every hop, in the order an observation passes them.
+    pub const ALL: [Hop; 5] = [
+        Hop::Wire,
+        Hop::Queue,
+        Hop::Prepare,
+        Hop::Inference,
+        Hop::Publish,
+    ];
+
+    fn label(self) -> &'static str {
+        match self {
+            Hop::Wire => "wire",
+            Hop::Queue => "queue",
+            Hop::Prepare => "prepare",
+            Hop::Inference => "inference",
+            Hop::Publish => "publish",
+        }
+    }
+}
+
 /// Every metric, registered once.
 pub struct Metrics {
     registry: Registry,
     pub observations: Counter,
     pub actions: Counter,
     dropped: Family<ReasonLabel, Counter>,
+    /// Per-hop latency, resolved once per hop (no label lookup on the hot path).
+    hops: [Histogram; 5],
     pub inference_seconds: Histogram,
     pub batch_size: Histogram,
     pub swaps: Counter,
@@ -56,6 +95,14 @@ impl Default for Metrics {
         let actions = Counter::default();
         let dropped = Family::<ReasonLabel, Counter>::default();
         let inference_seconds = Histogram::new(exponential_buckets(2e-6, 2.0, 20));
+        let hop_family = Family::<ReasonLabel, Histogram>::new_with_constructor(|| {
+            Histogram::new(exponential_buckets(1e-6, 2.0, 24))
+        });
+        let hops = Hop::ALL.map(|hop| {
+            hop_family
+                .get_or_create(&vec![("hop".to_owned(), hop.label().to_owned())])
+                .clone()
+        });
         let batch_size = Histogram::new(exponential_buckets(1.0, 2.0, 10));
         let swaps = Counter::default();
         let refusals = Counter::default();
@@ -75,6 +122,11 @@ impl Default for Metrics {
             "inference_seconds",
             "Time of one batched inference (consensus and actor)",
             inference_seconds.clone(),
+        );
+        registry.register(
+            "hop_seconds",
+            "Latency of each hop of an observation through the server: wire (robot's stamp to callback), queue, prepare, inference, publish",
+            hop_family,
         );
         registry.register(
             "batch_size",
@@ -101,6 +153,7 @@ impl Default for Metrics {
             observations,
             actions,
             dropped,
+            hops,
             inference_seconds,
             batch_size,
             swaps,
@@ -116,6 +169,11 @@ impl Metrics {
         self.dropped
             .get_or_create(&vec![("reason".to_owned(), reason.label().to_owned())])
             .inc();
+    }
+
+    /// Records `seconds` for `hop`.
+    pub fn hop(&self, hop: Hop, seconds: f64) {
+        self.hops[hop as usize].observe(seconds);
     }
 
     /// Observations dropped for `reason` so far.

@@ -7,7 +7,7 @@
 //! once per batch, so a swap never splits a batch and queued observations survive it.
 
 use crate::engine::{BatchInput, Engine};
-use crate::metrics::{DropReason, Metrics};
+use crate::metrics::{DropReason, Hop, Metrics};
 use arc_swap::ArcSwapOption;
 use hcswarm_core::ObservationHistory;
 use hcswarm_core::{
@@ -39,10 +39,11 @@ pub struct ServiceShared {
     pub last_observation: Mutex<Option<Vec<f32>>>,
 }
 
-/// A decoded observation and the robot its key named.
+/// A decoded observation, the robot its key named, and when the callback had it.
 pub struct Incoming {
     pub key_robot: String,
     pub msg: ObservationMsg,
+    pub received: Instant,
 }
 
 /// Decodes one sample for the worker queue, counting what it drops.
@@ -56,11 +57,19 @@ pub fn decode_sample(
         metrics.drop_observation(DropReason::Mismatch);
         return None;
     };
+    let received = Instant::now();
     match ObservationMsg::from_bytes(payload) {
-        Ok(msg) if msg.robot == robot => Some(Incoming {
-            key_robot: robot.to_owned(),
-            msg,
-        }),
+        Ok(msg) if msg.robot == robot => {
+            if msg.stamp_ns > 0 {
+                let wire_ns = now_ns().saturating_sub(msg.stamp_ns);
+                metrics.hop(Hop::Wire, wire_ns as f64 * 1e-9);
+            }
+            Some(Incoming {
+                key_robot: robot.to_owned(),
+                msg,
+                received,
+            })
+        }
         Ok(_) => {
             metrics.drop_observation(DropReason::Mismatch);
             None
@@ -126,11 +135,16 @@ impl Worker {
                     Err(_) => break,
                 }
             }
-            self.answer(&mut pending);
+            let dequeued = Instant::now();
+            for inc in &pending {
+                let queued = dequeued.saturating_duration_since(inc.received);
+                self.shared.metrics.hop(Hop::Queue, queued.as_secs_f64());
+            }
+            self.answer(&mut pending, dequeued);
         }
     }
 
-    fn answer(&mut self, pending: &mut Vec<Incoming>) {
+    fn answer(&mut self, pending: &mut Vec<Incoming>, dequeued: Instant) {
         let Some(active) = self.shared.active.load_full() else {
             for _ in pending.drain(..) {
                 self.shared.metrics.drop_observation(DropReason::NoBundle);
@@ -161,11 +175,18 @@ impl Worker {
                 .drain(..)
                 .partition(|inc| seen.insert(inc.key_robot.clone()));
             *pending = rest;
-            self.answer_batch(&active, batch, d, h);
+            self.answer_batch(&active, batch, d, h, dequeued);
         }
     }
 
-    fn answer_batch(&mut self, active: &ActiveBundle, batch: Vec<Incoming>, d: usize, h: usize) {
+    fn answer_batch(
+        &mut self,
+        active: &ActiveBundle,
+        batch: Vec<Incoming>,
+        d: usize,
+        h: usize,
+        dequeued: Instant,
+    ) {
         let actors = active.engine.actor_count();
         let next_index = self.histories.len();
         for inc in &batch {
@@ -204,6 +225,10 @@ impl Worker {
             }
             debug_assert_eq!(self.history.len(), group.len() * h * d);
             let started = Instant::now();
+            let prepared = started.saturating_duration_since(dequeued).as_secs_f64();
+            for _ in &group {
+                self.shared.metrics.hop(Hop::Prepare, prepared);
+            }
             let result = active.engine.infer(
                 actor,
                 &BatchInput {
@@ -212,10 +237,13 @@ impl Worker {
                     batch: group.len(),
                 },
             );
+            let inferred = Instant::now();
             let metrics = &self.shared.metrics;
-            metrics
-                .inference_seconds
-                .observe(started.elapsed().as_secs_f64());
+            let inference = inferred.saturating_duration_since(started).as_secs_f64();
+            metrics.inference_seconds.observe(inference);
+            for _ in &group {
+                metrics.hop(Hop::Inference, inference);
+            }
             metrics.batch_size.observe(group.len() as f64);
             let out = match result {
                 Ok(out) => out,
@@ -241,6 +269,8 @@ impl Worker {
                     classes: out.classes.get(i).cloned().unwrap_or_default(),
                 };
                 self.publish(&inc.key_robot, msg.to_bytes());
+                let published = inferred.elapsed().as_secs_f64();
+                self.shared.metrics.hop(Hop::Publish, published);
             }
         }
     }

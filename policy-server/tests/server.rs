@@ -327,6 +327,24 @@ async fn answers_every_observation_exactly_once_with_the_bundles_action() {
         metrics.contains("hcswarm_policy_inference_seconds_bucket"),
         "{metrics}"
     );
+    // Every answered observation passed every hop inside the server (probes included); the
+    // wire hop needs the robot's stamp, which these observations leave at 0.
+    let answered = robots.len() * steps as usize;
+    for hop in ["queue", "prepare", "inference", "publish"] {
+        let line = format!("hcswarm_policy_hop_seconds_count{{hop=\"{hop}\"}} ");
+        let count: usize = metrics
+            .lines()
+            .find_map(|l| l.strip_prefix(&line))
+            .unwrap_or_else(|| panic!("no {line} in {metrics}"))
+            .trim()
+            .parse()
+            .unwrap();
+        assert!(count >= answered, "{hop}: {count} of {answered}");
+    }
+    assert!(
+        metrics.contains("hcswarm_policy_hop_seconds_count{hop=\"wire\"} 0"),
+        "{metrics}"
+    );
     h.stop().await;
 }
 

@@ -146,50 +146,63 @@ fn the_stack_matches_the_in_process_evaluation_episode_for_episode() {
     // Same bundle, same seeds, same filter: through Zenoh, the policy server and one runtime
     // per robot, the episodes are the ones `hcswarm eval --safety` runs in one process. The
     // tolerance is zero: lock-step makes the stack deterministic as long as no robot was
-    // stopped for a missed action deadline (1 s here), which the summary reports.
-    let dir = tempfile::tempdir().unwrap();
-    let out = hcswarm(&[
-        "demo",
-        "--out",
-        dir.path().to_str().unwrap(),
-        "--episodes",
-        "3",
-        "--seed",
-        "7",
-    ]);
-    assert_success(&out);
-    let summary: serde_json::Value =
-        serde_json::from_slice(&std::fs::read(dir.path().join("summary.json")).unwrap()).unwrap();
-    assert_eq!(summary["stopped_robot_ticks"], 0, "{summary}");
-    let stack: Vec<f64> = summary["episodes"]
-        .as_array()
-        .unwrap()
-        .iter()
-        .map(|e| e["steps"].as_f64().unwrap())
-        .collect();
-    let bundle =
-        std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../models/mappo-navigation-3/3");
-    let eval = hcswarm(&[
-        "eval",
-        bundle.to_str().unwrap(),
-        "--episodes",
-        "3",
-        "--seed",
-        "7",
-        "--safety",
-        "--json",
-    ]);
-    assert_success(&eval);
-    let reports: serde_json::Value = serde_json::from_slice(&eval.stdout).unwrap();
-    let filtered = &reports[1];
-    assert_eq!(filtered["safety"], true);
-    let mean = stack.iter().sum::<f64>() / stack.len() as f64;
-    assert_eq!(
-        mean,
-        filtered["steps_mean"].as_f64().unwrap(),
-        "stack {stack:?} vs {filtered}"
-    );
-    assert_eq!(filtered["success_rate"], 1.0);
+    // stopped for a missed action deadline (1 s here), which the summary reports. The HC-MARL
+    // bundle checks the consensus path too: the server's histories (one per robot, restarted
+    // by each new episode) against eval's.
+    for (task, bundle) in [
+        ("navigation", "mappo-navigation-3/3"),
+        ("rendezvous", "hcmarl-rendezvous-3/1"),
+    ] {
+        let bundle = std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
+            .join("../models")
+            .join(bundle);
+        let dir = tempfile::tempdir().unwrap();
+        let out = hcswarm(&[
+            "demo",
+            "--task",
+            task,
+            "--bundle",
+            bundle.to_str().unwrap(),
+            "--out",
+            dir.path().to_str().unwrap(),
+            "--episodes",
+            "3",
+            "--seed",
+            "7",
+        ]);
+        assert_success(&out);
+        let summary: serde_json::Value =
+            serde_json::from_slice(&std::fs::read(dir.path().join("summary.json")).unwrap())
+                .unwrap();
+        assert_eq!(summary["stopped_robot_ticks"], 0, "{summary}");
+        let stack: Vec<f64> = summary["episodes"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|e| e["steps"].as_f64().unwrap())
+            .collect();
+        let eval = hcswarm(&[
+            "eval",
+            bundle.to_str().unwrap(),
+            "--episodes",
+            "3",
+            "--seed",
+            "7",
+            "--safety",
+            "--json",
+        ]);
+        assert_success(&eval);
+        let reports: serde_json::Value = serde_json::from_slice(&eval.stdout).unwrap();
+        let filtered = &reports[1];
+        assert_eq!(filtered["safety"], true);
+        let mean = stack.iter().sum::<f64>() / stack.len() as f64;
+        assert_eq!(
+            mean,
+            filtered["steps_mean"].as_f64().unwrap(),
+            "{task}: stack {stack:?} vs {filtered}"
+        );
+        assert_eq!(filtered["success_rate"], 1.0, "{task}");
+    }
 }
 
 #[test]

@@ -10,8 +10,8 @@ use burn::tensor::{Device, Tensor, TensorData};
 use hcswarm_bundle::onnx::Activation;
 use hcswarm_train::nets::{Actor, Critic, MlpNet, init_rng};
 use hcswarm_train::ppo::{
-    add_grads, clip_global_norm, entropy, graph_copy, log_prob, matrix, sharded, surrogate,
-    value_loss,
+    add_grads, clip_global_norm, entropy, graph_copy, log_prob, matrix, shard_count, sharded,
+    surrogate, value_loss,
 };
 use std::time::Instant;
 
@@ -65,13 +65,15 @@ fn bench(activation: Activation, batch: usize, sizes: &[usize], iters: usize) {
 }
 
 /// One PPO-clip gradient step of MAPPO on a minibatch of `env_steps` environment steps of
-/// `agents` robots, the gradient on `shards` threads (torch_update_step.py's `ppo_step`).
+/// `agents` robots, the gradient on `threads` threads (torch_update_step.py's `ppo_step`),
+/// in shards of at most `SHARD_ROWS` robot-rows when `cache_sized`, else one per thread.
 fn ppo_step(
     obs_dim: usize,
     state_dim: usize,
     agents: usize,
     env_steps: usize,
-    shards: usize,
+    threads: usize,
+    cache_sized: bool,
     iters: usize,
 ) -> f64 {
     let device = Device::flex().autodiff();
@@ -112,7 +114,12 @@ fn ppo_step(
     );
     time_ms(iters, || {
         let (a, c) = (actor.take().unwrap(), critic.take().unwrap());
-        let results = sharded(env_steps, shards, |range| {
+        let shards = if cache_sized {
+            shard_count(env_steps, agents, threads)
+        } else {
+            threads
+        };
+        let results = sharded(env_steps, shards, threads, |range| {
             let weight = range.len() as f32 / env_steps as f32;
             let (ac, cc) = (graph_copy(&a), graph_copy(&c));
             let (m, r) = (range.len(), range.len() * agents);
@@ -173,10 +180,15 @@ fn main() {
     }
     for agents in [3, 5, 10] {
         let state_dim = 6 * agents + 1;
-        for shards in [1, 2] {
-            let ms = ppo_step(26, state_dim, agents, 2048, shards, iters);
+        for (threads, cache_sized) in [(1, false), (1, true), (2, false), (2, true)] {
+            let ms = ppo_step(26, state_dim, agents, 2048, threads, cache_sized, iters);
+            let shards = if cache_sized {
+                "cache-sized shards"
+            } else {
+                "one shard per thread"
+            };
             println!(
-                "PPO step rendezvous N={agents} minibatch 2048 env-steps, {shards} shard(s): {ms:.2} ms"
+                "PPO step rendezvous N={agents} minibatch 2048 env-steps, {threads} thread(s), {shards}: {ms:.2} ms"
             );
         }
     }

@@ -7,7 +7,7 @@
 use crate::nets::{ACTION_DIM, to_vec};
 use crate::ppo::{
     add_grads, clip_global_norm, entropy, graph_copy, kl_and_clip_fraction, log_prob, matrix,
-    sharded, surrogate, value_loss,
+    shard_count, sharded, surrogate, value_loss,
 };
 use crate::trainer::{Trainer, UpdateMetrics};
 use burn::module::Module;
@@ -19,7 +19,7 @@ use rand_chacha::ChaCha8Rng;
 pub(crate) fn update(trainer: &mut Trainer, rng: &mut ChaCha8Rng, anneal: f64) -> UpdateMetrics {
     let (advantages, targets) = trainer.advantages_and_targets();
     let c = trainer.config.clone();
-    let shards = trainer.shards();
+    let threads = trainer.config.threads;
     let total = trainer.rollout.len();
     let per = total.div_ceil(c.minibatches);
     let n = trainer.rollout.agents;
@@ -32,7 +32,8 @@ pub(crate) fn update(trainer: &mut Trainer, rng: &mut ChaCha8Rng, anneal: f64) -
         for chunk in order.chunks(per) {
             let (r, d) = (&trainer.rollout, &trainer.device);
             let critic = trainer.critic();
-            let results = sharded(chunk.len(), shards, |range| {
+            let shards = shard_count(chunk.len(), 1, threads);
+            let results = sharded(chunk.len(), shards, threads, |range| {
                 let idx = &chunk[range];
                 let weight = idx.len() as f32 / chunk.len() as f32;
                 let critic = graph_copy(critic);
@@ -84,7 +85,8 @@ pub(crate) fn update(trainer: &mut Trainer, rng: &mut ChaCha8Rng, anneal: f64) -
             for chunk in order.chunks(per) {
                 let (r, d) = (&trainer.rollout, &trainer.device);
                 let actor = &trainer.actors[agent];
-                let results = sharded(chunk.len(), shards, |range| {
+                let shards = shard_count(chunk.len(), 1, threads);
+                let results = sharded(chunk.len(), shards, threads, |range| {
                     let idx = &chunk[range];
                     let weight = idx.len() as f32 / chunk.len() as f32;
                     let actor = graph_copy(actor);

@@ -332,7 +332,8 @@ impl Consensus {
             for chunk in order.chunks(samples.div_ceil(minibatches.max(1))) {
                 let students = self.students.take().expect("students present");
                 let this = &*self;
-                let results = crate::ppo::sharded(chunk.len(), shards, |range| {
+                let count = crate::ppo::shard_count(chunk.len(), agents, shards);
+                let results = crate::ppo::sharded(chunk.len(), count, shards, |range| {
                     let idx = &chunk[range];
                     let weight = idx.len() as f32 / chunk.len() as f32;
                     let copy = crate::ppo::graph_copy(&students);

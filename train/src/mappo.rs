@@ -7,7 +7,7 @@
 use crate::nets::{ACTION_DIM, to_vec};
 use crate::ppo::{
     add_grads, clip_global_norm, entropy, graph_copy, kl_and_clip_fraction, log_prob, matrix,
-    sharded, surrogate, value_loss,
+    shard_count, sharded, surrogate, value_loss,
 };
 use crate::trainer::{Trainer, UpdateMetrics};
 use burn::optim::GradientsParams;
@@ -23,7 +23,7 @@ const FIGURES: usize = 5;
 pub(crate) fn update(trainer: &mut Trainer, rng: &mut ChaCha8Rng, anneal: f64) -> UpdateMetrics {
     let (advantages, targets) = trainer.advantages_and_targets();
     let c = trainer.config.clone();
-    let shards = trainer.shards();
+    let threads = trainer.config.threads;
     let total = trainer.rollout.len();
     let mut order: Vec<usize> = (0..total).collect();
     let mut sums = [0.0f64; FIGURES + 2];
@@ -45,7 +45,8 @@ pub(crate) fn update(trainer: &mut Trainer, rng: &mut ChaCha8Rng, anneal: f64) -
             let actor = &trainer.actors[0];
             let critic = trainer.critic();
             let attention = trainer.consensus.as_ref().map(|k| k.attention());
-            let results = sharded(chunk.len(), shards, |range| {
+            let shards = shard_count(chunk.len(), trainer.rollout.agents, threads);
+            let results = sharded(chunk.len(), shards, threads, |range| {
                 let idx = &chunk[range];
                 let weight = idx.len() as f32 / chunk.len() as f32;
                 let actor = graph_copy(actor);

@@ -155,11 +155,26 @@ pub fn graph_copy<M: Module>(module: &M) -> M {
     module.valid().train()
 }
 
-/// `f(shard, range)` on `shards` contiguous ranges of `0..len` in parallel threads (the first on
-/// this thread), results in shard order; ranges are empty when `len < shards`.
+/// Most robot-rows one gradient shard backpropagates at once: beyond this the activations of a
+/// 64-unit layer leave the core's L2 cache and each row costs more (measured: HAPPO's
+/// 2048-row actor minibatches ran faster per row than MAPPO's 10 240-row ones).
+pub const SHARD_ROWS: usize = 2048;
+
+/// How many shards a minibatch of `len` items of `rows_per_item` robot-rows takes: at least
+/// one per thread, and enough that none exceeds [`SHARD_ROWS`].
+pub fn shard_count(len: usize, rows_per_item: usize, threads: usize) -> usize {
+    threads
+        .max((len * rows_per_item).div_ceil(SHARD_ROWS))
+        .clamp(1, len.max(1))
+}
+
+/// `f(range)` on `shards` contiguous ranges of `0..len`, on at most `threads` threads (each
+/// taking a contiguous run of shards; the first run on this thread), results in shard order.
+/// The results, and so every sum over them, do not depend on timing.
 pub fn sharded<T: Send>(
     len: usize,
     shards: usize,
+    threads: usize,
     f: impl Fn(std::ops::Range<usize>) -> T + Sync,
 ) -> Vec<T> {
     let shards = shards.clamp(1, len.max(1));
@@ -167,22 +182,22 @@ pub fn sharded<T: Send>(
     let ranges: Vec<_> = (0..shards)
         .map(|s| (s * per).min(len)..((s + 1) * per).min(len))
         .collect();
-    if shards == 1 {
-        return vec![f(ranges[0].clone())];
+    let threads = threads.clamp(1, shards);
+    if threads == 1 {
+        return ranges.into_iter().map(&f).collect();
     }
+    let per_thread = shards.div_ceil(threads);
+    let runs: Vec<&[std::ops::Range<usize>]> = ranges.chunks(per_thread).collect();
     std::thread::scope(|scope| {
         let f = &f;
-        let handles: Vec<_> = ranges[1..]
+        let handles: Vec<_> = runs[1..]
             .iter()
-            .cloned()
-            .map(|r| scope.spawn(move || f(r)))
+            .map(|run| scope.spawn(move || run.iter().cloned().map(f).collect::<Vec<T>>()))
             .collect();
-        let mut out = vec![f(ranges[0].clone())];
-        out.extend(
-            handles
-                .into_iter()
-                .map(|h| h.join().expect("a gradient shard panicked")),
-        );
+        let mut out: Vec<T> = runs[0].iter().cloned().map(f).collect();
+        for h in handles {
+            out.extend(h.join().expect("a gradient shard panicked"));
+        }
         out
     })
 }
@@ -195,4 +210,26 @@ pub fn matrix(values: &[f32], rows: usize, cols: usize, device: &Device) -> Tens
 /// The optimiser of every network.
 pub fn adam(eps: f32) -> ModuleOptimizer {
     AdamConfig::new().with_epsilon(eps).init()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn shards_cover_the_range_in_order_on_any_thread_count() {
+        for threads in [1, 2, 3] {
+            let ranges = sharded(10, 4, threads, |r| r);
+            assert_eq!(ranges, vec![0..3, 3..6, 6..9, 9..10], "{threads} threads");
+        }
+        assert_eq!(sharded(2, 5, 2, |r| r), vec![0..1, 1..2]);
+    }
+
+    #[test]
+    fn shard_count_keeps_every_shard_within_the_cache_budget() {
+        assert_eq!(shard_count(2048, 5, 2), 5);
+        assert_eq!(shard_count(2048, 1, 2), 2);
+        assert_eq!(shard_count(100, 1, 1), 1);
+        assert_eq!(shard_count(3, 10_000, 2), 3, "never more shards than items");
+    }
 }

@@ -634,9 +634,4 @@ impl Trainer {
         }
         (advantages, targets)
     }
-
-    /// Gradient shards per minibatch (`threads`, at most the minibatch's env-steps).
-    pub(crate) fn shards(&self) -> usize {
-        self.config.threads.max(1)
-    }
 }

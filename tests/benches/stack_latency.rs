@@ -117,6 +117,7 @@ fn parent() {
     );
     println!("|---|---|---|---|---|---|---|");
     let tokio = tokio::runtime::Runtime::new().unwrap();
+    let mut hops = Vec::new();
     for low_latency in [false, true] {
         for hz in [10u32, 30] {
             let port = free_loopback_port().unwrap();
@@ -183,12 +184,66 @@ fn parent() {
                 tot50 / (raw50 + inference),
                 tot99 / raw99
             );
+            hops.push(format!(
+                "{} {hz} Hz: {}",
+                if low_latency {
+                    "low latency"
+                } else {
+                    "default"
+                },
+                hop_medians(&server.metrics().render())
+            ));
             tokio.block_on(server.shutdown());
             drop(_echo);
             drop(echo);
             let _ = echo_thread.join();
         }
     }
+    println!();
+    println!(
+        "Policy-server hops, medians (runtimes stamp their observations, so `wire` is the robot's publish to the server's callback):"
+    );
+    for line in hops {
+        println!("- {line}");
+    }
+}
+
+/// Each server hop's median as its histogram bucket bounds it (`<= X us`, buckets a factor 2
+/// apart), from the Prometheus text of `hcswarm_policy_hop_seconds`.
+fn hop_medians(metrics: &str) -> String {
+    let mut out = Vec::new();
+    for hop in ["wire", "queue", "prepare", "inference", "publish"] {
+        let label = format!("hop=\"{hop}\"");
+        let mut buckets: Vec<(f64, f64)> = Vec::new();
+        for line in metrics.lines() {
+            let Some(rest) = line.strip_prefix("hcswarm_policy_hop_seconds_bucket{") else {
+                continue;
+            };
+            if !rest.contains(&label) {
+                continue;
+            }
+            let le = rest
+                .split("le=\"")
+                .nth(1)
+                .and_then(|v| v.split('"').next())
+                .and_then(|v| v.parse::<f64>().ok())
+                .unwrap_or(f64::INFINITY);
+            let count = line
+                .rsplit(' ')
+                .next()
+                .and_then(|v| v.parse::<f64>().ok())
+                .unwrap_or(0.0);
+            buckets.push((le, count));
+        }
+        buckets.sort_by(|a, b| a.0.total_cmp(&b.0));
+        let total = buckets.last().map_or(0.0, |b| b.1);
+        let median = buckets
+            .iter()
+            .find(|b| total > 0.0 && b.1 >= total / 2.0)
+            .map_or("-".to_owned(), |b| format!("<= {:.0} us", b.0 * 1e6));
+        out.push(format!("{hop} {median}"));
+    }
+    out.join(", ")
 }
 
 /// A robot that senses the same percept at the control rate and drops its wheel commands.

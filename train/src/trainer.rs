@@ -173,16 +173,21 @@ impl ActingNets {
         let means = if self.actors.len() == 1 {
             to_vec(self.actors[0].act(input(obs_t, c_att.clone())))
         } else {
-            // HAPPO: actor i acts for the robots of index i.
+            // HAPPO: actor i acts for the robots of index i (i mod the actor count, as the
+            // policy server assigns them, when the team is larger than the trained one).
             let mut means = vec![0.0; rows * ACTION_DIM];
-            let envs = rows / n;
             for (i, actor) in self.actors.iter().enumerate() {
-                let pick: Vec<usize> = (0..envs).map(|e| e * n + i).collect();
-                let mut x = Vec::with_capacity(envs * od);
+                let pick: Vec<usize> = (0..rows)
+                    .filter(|r| (r % n) % self.actors.len() == i)
+                    .collect();
+                if pick.is_empty() {
+                    continue;
+                }
+                let mut x = Vec::with_capacity(pick.len() * od);
                 for &r in &pick {
                     x.extend_from_slice(&obs[r * od..(r + 1) * od]);
                 }
-                let out = to_vec(actor.act(matrix(&x, envs, od, &device)));
+                let out = to_vec(actor.act(matrix(&x, pick.len(), od, &device)));
                 for (j, &r) in pick.iter().enumerate() {
                     means[r * ACTION_DIM..(r + 1) * ACTION_DIM]
                         .copy_from_slice(&out[j * ACTION_DIM..(j + 1) * ACTION_DIM]);

@@ -1,8 +1,12 @@
 //! Policy-server figures: inference latency at batch 1 (p50/p99) and throughput at batch
 //! 100 for consensus + actor and actor alone; the Zenoh observation-to-action round trip at
-//! 10 and 100 Hz; and the swap time from upload to active.
+//! 10 and 100 Hz from a client in another process (this binary again), beside a raw Zenoh
+//! ping-pong between the same two processes in the same run (an echo on its own session in
+//! the server's process, answering from a thread of its own as the server answers from its
+//! worker); and the swap time from upload to active.
 //!
 //! Run with: `cargo bench -p hcswarm-policy-server --bench serving`
+//! (`HCSWARM_BENCH_SAMPLES` sets the round trips per rate, default 1000).
 
 use hcswarm_bundle::fixtures::{FixtureSpec, write_fixture_bundle};
 use hcswarm_bundle::read_bundle;
@@ -80,6 +84,31 @@ fn engine_figures(dir: &std::path::Path) {
     }
 }
 
+const CHILD_ENV: &str = "HCSWARM_SERVING_CHILD";
+
+fn samples() -> usize {
+    std::env::var("HCSWARM_BENCH_SAMPLES")
+        .ok()
+        .and_then(|s| s.parse().ok())
+        .unwrap_or(1000)
+}
+
+fn observation(seq: u64) -> ObservationMsg {
+    let d = observation_size(Task::Rendezvous);
+    ObservationMsg {
+        wire: WIRE_VERSION,
+        robot: "r".into(),
+        episode: 0,
+        seq,
+        stamp_ns: 0,
+        task: Task::Rendezvous,
+        layout: OBSERVATION_LAYOUT_VERSION,
+        obs: (0..d)
+            .map(|i| ((i as u64 + seq) % 7) as f32 / 7.0)
+            .collect(),
+    }
+}
+
 async fn zenoh_figures(dir: &std::path::Path) {
     let bundle_dir = dir.join("served");
     write_fixture_bundle(
@@ -98,78 +127,70 @@ async fn zenoh_figures(dir: &std::path::Path) {
         low_latency: false,
     };
     let server = PolicyServer::start(config).await.unwrap();
-    let client = zenoh::open(
+    let echo = zenoh::open(
         zenoh_config(&ZenohEndpoints {
-            listen: vec![],
-            connect: vec![endpoint],
+            listen: vec!["tcp/127.0.0.1:0".into()],
+            connect: vec![endpoint.clone()],
             low_latency: false,
         })
         .unwrap(),
     )
     .await
     .unwrap();
-    let actions = client
-        .declare_subscriber("hcswarm/bench/robot/r/action")
+    let (ping_tx, pings) = std::sync::mpsc::channel::<zenoh::bytes::ZBytes>();
+    let _echo_sub = echo
+        .declare_subscriber("hcswarm/bench/ping")
+        .callback(move |sample| {
+            let _ = ping_tx.send(sample.payload().clone());
+        })
         .await
         .unwrap();
-    let d = observation_size(Task::Rendezvous);
-    let obs = |seq: u64| ObservationMsg {
-        wire: WIRE_VERSION,
-        robot: "r".into(),
-        episode: 0,
-        seq,
-        stamp_ns: 0,
-        task: Task::Rendezvous,
-        layout: OBSERVATION_LAYOUT_VERSION,
-        obs: (0..d)
-            .map(|i| ((i as u64 + seq) % 7) as f32 / 7.0)
-            .collect(),
-    };
-    // Wait for the link.
-    let mut seq = 0;
-    loop {
-        client
-            .put("hcswarm/bench/robot/r/obs", obs(seq).to_bytes())
-            .await
-            .unwrap();
-        seq += 1;
-        if tokio::time::timeout(Duration::from_millis(100), actions.recv_async())
-            .await
-            .is_ok()
-        {
-            break;
+    let replier = echo.clone();
+    let echo_thread = std::thread::spawn(move || {
+        use zenoh::Wait;
+        for payload in pings {
+            let _ = replier
+                .put("hcswarm/bench/pong", payload)
+                .congestion_control(zenoh::qos::CongestionControl::Block)
+                .express(true)
+                .wait();
         }
-    }
-    println!("| rate | samples | round trip p50 (us) | p99 (us) |");
-    println!("|---|---|---|---|");
-    for (hz, samples) in [(10u64, 50usize), (100, 300)] {
-        let period = Duration::from_micros(1_000_000 / hz);
-        let mut times = Vec::with_capacity(samples);
-        let mut tick = tokio::time::interval(period);
-        for _ in 0..samples {
-            tick.tick().await;
-            seq += 1;
-            let t = Instant::now();
-            client
-                .put("hcswarm/bench/robot/r/obs", obs(seq).to_bytes())
-                .await
-                .unwrap();
-            loop {
-                let sample = actions.recv_async().await.unwrap();
-                let a = ActionMsg::from_bytes(&sample.payload().to_bytes()).unwrap();
-                if a.seq == seq {
-                    break;
-                }
-            }
-            times.push(t.elapsed());
-        }
-        times.sort();
+    });
+    let child_endpoint = endpoint.clone();
+    let out = tokio::task::spawn_blocking(move || {
+        std::process::Command::new(std::env::current_exe().unwrap())
+            .env(CHILD_ENV, child_endpoint)
+            .output()
+    })
+    .await
+    .unwrap()
+    .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    println!(
+        "| rate | samples | raw ping-pong p50 / p99 (us) | policy round trip p50 / p99 (us) | p50 ratio | p99 ratio |"
+    );
+    println!("|---|---|---|---|---|---|");
+    for line in String::from_utf8_lossy(&out.stdout).lines() {
+        let v: Vec<f64> = line
+            .split_whitespace()
+            .map(|x| x.parse().unwrap())
+            .collect();
+        let [hz, n, raw50, raw99, pol50, pol99] = v[..] else {
+            panic!("child printed {line:?}");
+        };
         println!(
-            "| {hz} Hz | {samples} | {:.1} | {:.1} |",
-            percentile(&times, 0.5),
-            percentile(&times, 0.99)
+            "| {hz} Hz | {n} | {raw50:.0} / {raw99:.0} | {pol50:.0} / {pol99:.0} | {:.2} | {:.2} |",
+            pol50 / raw50,
+            pol99 / raw99
         );
     }
+    drop(_echo_sub);
+    drop(echo);
+    let _ = echo_thread.join();
 
     // Swap: upload and activate a new version over HTTP.
     let next = dir.join("next");
@@ -209,10 +230,96 @@ async fn zenoh_figures(dir: &std::path::Path) {
     server.shutdown().await;
 }
 
+/// The client process: per rate, each tick a raw ping then an observation, each waited for.
+async fn client(endpoint: &str) {
+    let session = zenoh::open(
+        zenoh_config(&ZenohEndpoints {
+            listen: vec![],
+            connect: vec![endpoint.to_owned()],
+            low_latency: false,
+        })
+        .unwrap(),
+    )
+    .await
+    .unwrap();
+    let pongs = session
+        .declare_subscriber("hcswarm/bench/pong")
+        .await
+        .unwrap();
+    let actions = session
+        .declare_subscriber("hcswarm/bench/robot/r/action")
+        .await
+        .unwrap();
+    let ping = session
+        .declare_publisher("hcswarm/bench/ping")
+        .express(true)
+        .await
+        .unwrap();
+    let obs = session
+        .declare_publisher("hcswarm/bench/robot/r/obs")
+        .express(true)
+        .await
+        .unwrap();
+    // Wait until both the echo and the server answer.
+    let mut seq = 0;
+    loop {
+        ping.put(vec![0u8; 8]).await.unwrap();
+        obs.put(observation(seq).to_bytes()).await.unwrap();
+        seq += 1;
+        let wait = Duration::from_millis(100);
+        let pong = tokio::time::timeout(wait, pongs.recv_async()).await.is_ok();
+        let action = tokio::time::timeout(wait, actions.recv_async())
+            .await
+            .is_ok();
+        if pong && action {
+            break;
+        }
+    }
+    tokio::time::sleep(Duration::from_millis(300)).await;
+    while pongs.try_recv().ok().flatten().is_some() {}
+    while actions.try_recv().ok().flatten().is_some() {}
+    let payload_len = observation(0).to_bytes().len();
+    for hz in [10u64, 100] {
+        let n = samples();
+        let (mut raw, mut policy) = (Vec::with_capacity(n), Vec::with_capacity(n));
+        let mut tick = tokio::time::interval(Duration::from_micros(1_000_000 / hz));
+        for _ in 0..n {
+            tick.tick().await;
+            let t = Instant::now();
+            ping.put(vec![0u8; payload_len]).await.unwrap();
+            pongs.recv_async().await.unwrap();
+            raw.push(t.elapsed());
+            seq += 1;
+            let t = Instant::now();
+            obs.put(observation(seq).to_bytes()).await.unwrap();
+            loop {
+                let sample = actions.recv_async().await.unwrap();
+                let a = ActionMsg::from_bytes(&sample.payload().to_bytes()).unwrap();
+                if a.seq == seq {
+                    break;
+                }
+            }
+            policy.push(t.elapsed());
+        }
+        raw.sort();
+        policy.sort();
+        println!(
+            "{hz} {n} {:.1} {:.1} {:.1} {:.1}",
+            percentile(&raw, 0.5),
+            percentile(&raw, 0.99),
+            percentile(&policy, 0.5),
+            percentile(&policy, 0.99)
+        );
+    }
+}
+
 fn main() {
+    let runtime = tokio::runtime::Runtime::new().unwrap();
+    if let Ok(endpoint) = std::env::var(CHILD_ENV) {
+        runtime.block_on(client(&endpoint));
+        return;
+    }
     let dir = tempfile::tempdir().unwrap();
     engine_figures(dir.path());
-    tokio::runtime::Runtime::new()
-        .unwrap()
-        .block_on(zenoh_figures(dir.path()));
+    runtime.block_on(zenoh_figures(dir.path()));
 }

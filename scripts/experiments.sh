@@ -3,7 +3,8 @@
 # on the settings below, into RUNS (default runs/compare). Finished runs (eval.json present)
 # are skipped, interrupted ones resume from their checkpoint, so calling it again continues.
 # Then it evaluates every finished run's bundle (50 seeded episodes, without and through the
-# safety filter) and writes RUNS/results.md and RUNS/results.json.
+# safety filter), draws RUNS/SETTING/learning_curves.svg and agreement_curves.svg, and writes
+# RUNS/results.md and RUNS/results.json.
 #
 #   scripts/experiments.sh [RUNS] [SETTING...]     SETTING: TASK:N:STEPS, e.g. rendezvous:3:2000000
 #
@@ -48,6 +49,16 @@ for eval in "$runs"/*/*/eval.json; do
   [ -f "$dir/eval50.json" ] && continue
   "${hcswarm[@]}" eval "$dir/bundle" --episodes 50 --seed 1 --safety --json > "$dir/eval50.json"
 done
+# Curves per setting: episode return of every run (mean and spread over seeds per algorithm),
+# HC-MARL's agreement rate.
+for setting in "$runs"/*/; do
+  finished=("$setting"*/eval.json)
+  [ ${#finished[@]} -eq 0 ] && continue
+  "${hcswarm[@]}" plot "${finished[@]%/eval.json}" --out "${setting}learning_curves.svg" > /dev/null
+  hcmarl=("$setting"hcmarl-*/eval.json)
+  [ ${#hcmarl[@]} -gt 0 ] && "${hcswarm[@]}" plot "${hcmarl[@]%/eval.json}" --metric agreement \
+    --out "${setting}agreement_curves.svg" > /dev/null
+done
 python3 - "$runs" <<'PY'
 import csv, glob, json, math, os, sys
 runs = sys.argv[1]
@@ -68,7 +79,9 @@ def ms(v):
     if not v:
         return "-"
     m = sum(v) / len(v)
-    se = math.sqrt(sum((x - m) ** 2 for x in v) / (len(v) - 1) / len(v)) if len(v) > 1 else float("nan")
+    if len(v) == 1:
+        return f"{m:.1f} (1 seed)"
+    se = math.sqrt(sum((x - m) ** 2 for x in v) / (len(v) - 1) / len(v))
     return f"{m:.1f} ± {se:.1f}"
 lines = ["| setting | algorithm | seeds | env-steps | steps to complete | through the filter | success | success through the filter | wall (min) |",
          "|---|---|---|---|---|---|---|---|---|"]

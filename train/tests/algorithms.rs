@@ -266,10 +266,10 @@ fn hcmarl_and_happo_checkpoints_resume_their_whole_state() {
 
 #[test]
 fn consensus_uses_several_classes_agreeing_above_chance_and_is_constant_at_k1() {
-    let run = |classes: usize| {
+    let run = |classes: usize, updates: u64| {
         let config = TrainConfig {
             algo: Algorithm::Hcmarl,
-            steps: 12 * 64 * 64,
+            steps: updates * 64 * 64,
             consensus: ConsensusConfig {
                 classes,
                 ..ConsensusConfig::default()
@@ -283,17 +283,20 @@ fn consensus_uses_several_classes_agreeing_above_chance_and_is_constant_at_k1() 
         }
         (trainer, last.unwrap())
     };
-    let (_, m) = run(4);
+    // Agreement starts at chance and rises as the builders learn (0.39 against 0.32 by chance
+    // after 60 updates in the Rendezvous-3 runs of docs/training.md, 0.69 against 0.31 at 2M
+    // steps); the margin asked here leaves room for another machine's floating point.
+    let (_, m) = run(4, 60);
     eprintln!("K = 4: {:?}", m.layers);
     assert!(m.classes_used > 1.0, "collapsed: {:?}", m.layers);
     assert!(
-        m.agreement > m.agreement_chance,
+        m.agreement > m.agreement_chance + 0.02,
         "agreement {} vs chance {}",
         m.agreement,
         m.agreement_chance
     );
 
-    let (trainer, m) = run(1);
+    let (trainer, m) = run(1, 4);
     assert_eq!(m.classes_used, 1.0);
     let nets = trainer.acting();
     let stream = observation_stream(Task::Rendezvous);

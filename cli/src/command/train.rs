@@ -117,13 +117,20 @@ pub fn run_train(args: TrainArgs) -> Result<()> {
     };
     let mut last_log = std::time::Instant::now();
     let mut on_update = |m: &UpdateMetrics, _: &TrainConfig| {
-        let msg = format!(
+        let mut msg = format!(
             "{:.0} agent-steps/s, return {:.2}, success {:.0} %, length {:.0}",
             m.agent_steps_per_s,
             m.episode_return,
             m.success_rate * 100.0,
             m.episode_steps
         );
+        if m.agreement.is_finite() {
+            // HC-MARL: is the consensus shared, and does it carry anything?
+            msg.push_str(&format!(
+                ", agreement {:.2} (chance {:.2}), classes {:.1}",
+                m.agreement, m.agreement_chance, m.classes_used
+            ));
+        }
         match &bar {
             Some(bar) => {
                 bar.set_position(m.update as u64);

@@ -302,11 +302,29 @@ impl Checkpoint {
             .collect()
     }
 
-    /// The consensus network as the bundle exports it (HC-MARL).
+    /// The consensus network as the bundle exports it (HC-MARL), straight from the saved
+    /// weights.
     pub fn consensus_net(&self) -> Option<hcswarm_bundle::onnx::ConsensusNet> {
-        self.consensus(&Device::flex().autodiff())
-            .expect("checked on load")
-            .map(|c| c.to_bundle())
+        let k = self.consensus.as_ref()?;
+        let c = &self.config.consensus;
+        let mut attention = k.attention.iter().cloned();
+        let mut next = || attention.next().expect("checked on load");
+        Some(hcswarm_bundle::onnx::ConsensusNet {
+            obs_dim: self.actor.sizes[0] - c.size,
+            spec: c.spec(),
+            heads: c.heads,
+            students: k
+                .students
+                .iter()
+                .map(|w| w.to_mlp().expect("checked on load"))
+                .collect(),
+            class_embedding: next(),
+            layer_embedding: next(),
+            w_query: next(),
+            w_key: next(),
+            w_value: next(),
+            w_out: next(),
+        })
     }
 
     /// HC-MARL's consensus restored on `device`, with its optimiser states.

@@ -187,6 +187,16 @@ impl Default for ConsensusConfig {
 }
 
 impl ConsensusConfig {
+    /// The manifest's description of this consensus.
+    pub fn spec(&self) -> hcswarm_bundle::ConsensusSpec {
+        hcswarm_bundle::ConsensusSpec {
+            size: self.size,
+            layers: self.layers,
+            classes: self.classes,
+            stride: self.stride,
+        }
+    }
+
     /// Rows of history the consensus reads (`(L - 1) s + 1`).
     pub fn history(&self) -> usize {
         (self.layers - 1) * self.stride + 1

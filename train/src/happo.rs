@@ -92,16 +92,12 @@ pub(crate) fn update(trainer: &mut Trainer, rng: &mut ChaCha8Rng, anneal: f64) -
                     let actor = graph_copy(actor);
                     let m = idx.len();
                     let (obs, actions, old) = agent_rows(r, idx, agent);
-                    let weighted: Vec<f32> = idx.iter().map(|&i| advantages[i]).collect::<Vec<_>>();
+                    let adv: Vec<f32> = idx.iter().map(|&i| advantages[i]).collect();
                     let factors: Vec<f32> = idx.iter().map(|&i| factor[i]).collect();
                     let mean = actor.act(matrix(&obs, m, r.obs_dim, d));
                     let lp = log_prob(&actor, mean, matrix(&actions, m, ACTION_DIM, d));
-                    let (surr, ratio, log_ratio) = surrogate(
-                        lp,
-                        matrix(&old, m, 1, d),
-                        matrix(&weighted, m, 1, d),
-                        c.clip,
-                    );
+                    let (surr, ratio, log_ratio) =
+                        surrogate(lp, matrix(&old, m, 1, d), matrix(&adv, m, 1, d), c.clip);
                     let policy_loss = (surr * matrix(&factors, m, 1, d)).mean().neg();
                     let entropy = entropy(&actor);
                     let loss = policy_loss.clone() - entropy.clone() * c.entropy_coef;

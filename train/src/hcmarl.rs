@@ -18,8 +18,7 @@ use burn::module::{Module, Param};
 use burn::optim::{AdamConfig, GradientsParams, ModuleOptimizer};
 use burn::tensor::activation::{log_softmax, softmax};
 use burn::tensor::{Device, Tensor, TensorData};
-use hcswarm_bundle::ConsensusSpec;
-use hcswarm_bundle::onnx::{Activation, ConsensusNet, Mlp};
+use hcswarm_bundle::onnx::{Activation, Mlp};
 use rand::Rng;
 use rand::seq::SliceRandom;
 use rand_chacha::ChaCha8Rng;
@@ -298,16 +297,6 @@ impl Consensus {
         layer_input(&self.config, self.obs_dim, histories, rows, m)
     }
 
-    /// Each row's class per layer, `[rows, L]`, by `students` (see [`classes`]).
-    pub fn classes(&self, students: &Students, histories: &[f32], rows: usize) -> Vec<u8> {
-        classes(&self.config, self.obs_dim, students, histories, rows)
-    }
-
-    /// One-hot `[rows * L, K]` of classes `[rows, L]`.
-    pub fn one_hot(&self, classes: &[u8], device: &Device) -> Tensor<2> {
-        one_hot(classes, self.config.classes, device)
-    }
-
     /// DINO passes over a rollout's stored histories (its `S` environment steps of `N` robots),
     /// each minibatch's gradient on `shards` threads. `progress` in [0, 1] sets the teacher
     /// momentum.
@@ -331,6 +320,12 @@ impl Consensus {
             order.shuffle(rng);
             for chunk in order.chunks(samples.div_ceil(minibatches.max(1))) {
                 let students = self.students.take().expect("students present");
+                // The teachers as they are for this step (they move after it), built once.
+                let teachers: Vec<MlpNet> = self
+                    .teachers
+                    .iter()
+                    .map(|t| MlpNet::from_bundle(t, 0, device).valid())
+                    .collect();
                 let this = &*self;
                 let count = crate::ppo::shard_count(chunk.len(), agents, shards);
                 let results = crate::ppo::sharded(chunk.len(), count, shards, |range| {
@@ -348,8 +343,7 @@ impl Consensus {
                         let m = i + 1;
                         let input = this.layer_input(&mb, rows, m);
                         let x = matrix(input, rows, m * d, device);
-                        let teacher = MlpNet::from_bundle(&this.teachers[i], 0, device).valid();
-                        let t_logits = teacher.forward(x.clone().inner());
+                        let t_logits = teachers[i].forward(x.clone().inner());
                         teacher_means.push(to_vec(t_logits.clone().mean_dim(0) * weight));
                         let shape = [idx.len(), agents, c.classes];
                         let loss = dino_loss(
@@ -392,45 +386,6 @@ impl Consensus {
         DinoFigures {
             loss: loss_sum / batches.max(1) as f64,
             teacher_momentum: momentum as f64,
-        }
-    }
-
-    /// The consensus model as the bundle exports it (`consensus.onnx`).
-    pub fn to_bundle(&self) -> ConsensusNet {
-        let [
-            class_embedding,
-            layer_embedding,
-            w_query,
-            w_key,
-            w_value,
-            w_out,
-        ] = self.attention().values();
-        ConsensusNet {
-            obs_dim: self.obs_dim,
-            spec: self.spec(),
-            heads: self.config.heads,
-            students: self
-                .students()
-                .layers
-                .iter()
-                .map(MlpNet::to_bundle)
-                .collect(),
-            class_embedding,
-            layer_embedding,
-            w_query,
-            w_key,
-            w_value,
-            w_out,
-        }
-    }
-
-    /// The manifest's description of the consensus.
-    pub fn spec(&self) -> ConsensusSpec {
-        ConsensusSpec {
-            size: self.config.size,
-            layers: self.config.layers,
-            classes: self.config.classes,
-            stride: self.config.stride,
         }
     }
 }

@@ -4,12 +4,12 @@
 //! The parent process runs the policy server (the bundled Navigation model) and a raw echo;
 //! a child process (this binary again) runs 10 robot runtimes, each driven by a clock
 //! adapter that senses a fixed percept at the control rate. Per rate and transport the
-//! child first pings the echo from 10 threads at that rate (the baseline: the same two
-//! processes, the same message size, the same wake-ups), then runs the runtimes; each phase
-//! takes at least 1000 samples. Figures: the runtimes' `total` stage (percept stamp to wheel
-//! command out, filter included) and `policy` stage (observation out to action in), the raw
-//! round trip, and the goal ratios of the swarm-runtime issue: p50 <= 1.5 x (raw p50 +
-//! inference) and p99 <= 2 x raw p99.
+//! child pings the echo from 10 threads at that rate (the baseline: the same two processes,
+//! the same message size, the same wake-ups), then runs the runtimes, in 4 alternating
+//! rounds; each phase takes at least 1000 samples over its rounds. Figures: the runtimes'
+//! `total` stage (percept stamp to wheel command out, filter included) and `policy` stage
+//! (observation out to action in), the raw round trip, and the goal ratios of the
+//! swarm-runtime issue: p50 <= 1.5 x (raw p50 + inference) and p99 <= 2 x raw p99.
 //!
 //! Run with: `cargo bench -p hcswarm-tests --bench stack_latency`
 //! (`HCSWARM_BENCH_SAMPLES` sets the samples per phase, default 1000).
@@ -130,8 +130,11 @@ fn parent() {
             let server = tokio.block_on(PolicyServer::start(config)).unwrap();
             // The raw echo lives in the server's process, on a session of its own, and
             // answers from a thread of its own as the server answers from its worker.
+            // On a known port the robots' process connects to directly, so the raw path never
+            // depends on peers finding each other through the server.
+            let echo_endpoint = format!("tcp/127.0.0.1:{}", free_loopback_port().unwrap());
             let echo = open_session(&endpoints(
-                Some("tcp/127.0.0.1:0"),
+                Some(&echo_endpoint),
                 Some(&endpoint),
                 low_latency,
             ))
@@ -158,22 +161,22 @@ fn parent() {
             let out = std::process::Command::new(std::env::current_exe().unwrap())
                 .env(
                     CHILD_ENV,
-                    format!("{endpoint},{hz},{}", u8::from(low_latency)),
+                    format!("{endpoint},{hz},{},{echo_endpoint}", u8::from(low_latency)),
                 )
+                .stderr(std::process::Stdio::inherit())
                 .output()
                 .unwrap();
-            assert!(
-                out.status.success(),
-                "{}",
-                String::from_utf8_lossy(&out.stderr)
-            );
+            assert!(out.status.success(), "the robots' process failed");
             let figures: Vec<f64> = String::from_utf8_lossy(&out.stdout)
                 .split_whitespace()
                 .map(|v| v.parse().unwrap())
                 .collect();
-            let [raw50, raw99, pol50, pol99, tot50, tot99] = figures[..] else {
+            let [raw50, raw99, pol50, pol99, tot50, tot99, lost] = figures[..] else {
                 panic!("child printed {figures:?}");
             };
+            if lost > 0.0 {
+                println!("({lost} raw pings got no echo within 1 s)");
+            }
             println!(
                 "| {} | {hz} Hz | {raw50:.0} / {raw99:.0} | {pol50:.0} / {pol99:.0} | {tot50:.0} / {tot99:.0} | {:.2} | {:.2} |",
                 if low_latency {
@@ -276,15 +279,47 @@ impl RobotAdapter for ClockAdapter {
     fn stop(&mut self) {}
 }
 
+/// Alternating rounds of raw ping-pong and runtimes per run, so that the machine's drift
+/// over the run (these VMs' wake-up latency moves within minutes) weighs on both alike.
+const ROUNDS: u64 = 4;
+
 fn child(args: &str) {
     let parts: Vec<&str> = args.split(',').collect();
     let (endpoint, hz, low_latency) = (parts[0], parts[1].parse::<u32>().unwrap(), parts[2] == "1");
+    let echo = parts[3];
     let period = Duration::from_secs(1) / hz;
-    let per_robot = samples().div_ceil(ROBOTS as u64);
+    let per_robot = samples().div_ceil(ROBOTS as u64 * ROUNDS);
     let zenoh = endpoints(Some("tcp/127.0.0.1:0"), Some(endpoint), low_latency);
+    let mut raw = histogram();
+    // One session for every raw round, connected to the echo directly: reopening it each
+    // round stalled Zenoh's low-latency transport after two rounds (no echo reached it).
+    let mut raw_zenoh = zenoh.clone();
+    raw_zenoh.connect = vec![endpoint.to_owned(), echo.to_owned()];
+    let session = open_session(&raw_zenoh).unwrap();
+    let robots = Robots::connect(&zenoh, period);
+    let mut lost = 0;
+    for _ in 0..ROUNDS {
+        let (round, round_lost) = raw_round(&session, period, per_robot);
+        raw.add(&round).unwrap();
+        lost += round_lost;
+        robots.round(per_robot);
+    }
+    let (policy, total) = robots.finish();
+    println!(
+        "{} {} {} {} {} {} {}",
+        us(&raw, 0.5),
+        us(&raw, 0.99),
+        us(&policy, 0.5),
+        us(&policy, 0.99),
+        us(&total, 0.5),
+        us(&total, 0.99),
+        lost
+    );
+}
 
-    // Baseline: raw ping-pong, one pinger per robot at the control rate.
-    let session = open_session(&zenoh).unwrap();
+/// Raw ping-pong, one pinger per robot at the control rate: round trips in microseconds,
+/// and how many pings got no echo within 1 s (a pinger gives up after 4 x its samples).
+fn raw_round(session: &zenoh::Session, period: Duration, per_robot: u64) -> (Histogram<u64>, u64) {
     let payload = vec![0x5a_u8; 220];
     let (tx, rx) = mpsc::channel::<Duration>();
     let start_at = Instant::now() + Duration::from_millis(500);
@@ -316,9 +351,9 @@ fn child(args: &str) {
                 }
                 // Robots tick out of phase, spread over the period, as the runtimes below.
                 let mut next = start_at + period * i as u32 / ROBOTS as u32;
-                let mut got = 0;
+                let (mut got, mut lost) = (0, 0);
                 let mut payload = payload;
-                for seq in 0u64.. {
+                for seq in 0u64..4 * (per_robot + 5) {
                     if got >= per_robot + 5 {
                         break;
                     }
@@ -342,8 +377,11 @@ fn child(args: &str) {
                         if got > 5 {
                             tx.send(t.elapsed()).unwrap();
                         }
+                    } else {
+                        lost += 1;
                     }
                 }
+                lost
             })
         })
         .collect();
@@ -352,59 +390,93 @@ fn child(args: &str) {
     for d in rx {
         record(&mut raw, d);
     }
-    for p in pingers {
-        p.join().unwrap();
-    }
-    drop(session);
+    let lost = pingers.into_iter().map(|p| p.join().unwrap()).sum();
+    (raw, lost)
+}
 
-    // The runtimes, out of phase in the same pattern.
-    let start_at = Instant::now() + Duration::from_secs(2);
-    let task = TaskConfig::new(Task::Navigation, ROBOTS);
-    let env = Env::new(task.clone(), 1).unwrap();
-    let stop = Arc::new(AtomicBool::new(false));
-    let ticks = Arc::new(std::sync::atomic::AtomicU64::new(0));
-    let runtimes: Vec<_> = (0..ROBOTS)
-        .map(|i| {
-            let robot = format!("robot-{i}");
-            let mut config = RuntimeConfig::new(SWARM, &robot, task.clone(), zenoh.clone());
-            config.action_deadline = period;
-            let mut adapter = ClockAdapter {
-                percept: env.percept(i),
-                period,
-                next: Instant::now(),
-                seq: 0,
-                ticks: ticks.clone(),
-            };
-            let stop = stop.clone();
-            std::thread::spawn(move || {
-                let mut runtime = Runtime::connect(config).unwrap();
-                adapter.next = start_at + period * i as u32 / ROBOTS as u32;
-                runtime.run(&mut adapter, &stop).unwrap();
-                let l = runtime.latencies();
-                (
-                    l.histogram(Stage::Policy).clone(),
-                    l.histogram(Stage::Total).clone(),
-                )
+/// The ten runtimes, connected once for every round (reconnecting them each round
+/// sometimes leaves one unmatched under the low-latency transport), run one phase per round.
+struct Robots {
+    threads: Vec<std::thread::JoinHandle<(Histogram<u64>, Histogram<u64>)>>,
+    stop: Arc<AtomicBool>,
+    ticks: Arc<std::sync::atomic::AtomicU64>,
+    start_at: Arc<std::sync::Mutex<Instant>>,
+    go: Arc<std::sync::Barrier>,
+    done: Arc<std::sync::Barrier>,
+}
+
+impl Robots {
+    fn connect(zenoh: &ZenohEndpoints, period: Duration) -> Self {
+        let task = TaskConfig::new(Task::Navigation, ROBOTS);
+        let env = Env::new(task.clone(), 1).unwrap();
+        let stop = Arc::new(AtomicBool::new(true));
+        let ticks = Arc::new(std::sync::atomic::AtomicU64::new(0));
+        let start_at = Arc::new(std::sync::Mutex::new(Instant::now()));
+        let go = Arc::new(std::sync::Barrier::new(ROBOTS + 1));
+        let done = Arc::new(std::sync::Barrier::new(ROBOTS + 1));
+        let threads = (0..ROBOTS)
+            .map(|i| {
+                let robot = format!("robot-{i}");
+                let mut config = RuntimeConfig::new(SWARM, &robot, task.clone(), zenoh.clone());
+                config.action_deadline = period;
+                let mut adapter = ClockAdapter {
+                    percept: env.percept(i),
+                    period,
+                    next: Instant::now(),
+                    seq: 0,
+                    ticks: ticks.clone(),
+                };
+                let (stop, start_at) = (stop.clone(), start_at.clone());
+                let (go, done) = (go.clone(), done.clone());
+                std::thread::spawn(move || {
+                    let mut runtime = Runtime::connect(config).unwrap();
+                    for _ in 0..ROUNDS {
+                        go.wait();
+                        // Out of phase, spread over the period, as the raw pingers.
+                        adapter.next =
+                            *start_at.lock().unwrap() + period * i as u32 / ROBOTS as u32;
+                        runtime.run(&mut adapter, &stop).unwrap();
+                        done.wait();
+                    }
+                    let l = runtime.latencies();
+                    (
+                        l.histogram(Stage::Policy).clone(),
+                        l.histogram(Stage::Total).clone(),
+                    )
+                })
             })
-        })
-        .collect();
-    while ticks.load(Ordering::Relaxed) < (per_robot + 10) * ROBOTS as u64 {
-        std::thread::sleep(Duration::from_millis(20));
+            .collect();
+        Self {
+            threads,
+            stop,
+            ticks,
+            start_at,
+            go,
+            done,
+        }
     }
-    stop.store(true, Ordering::Relaxed);
-    let (mut policy, mut total) = (histogram(), histogram());
-    for r in runtimes {
-        let (p, t) = r.join().unwrap();
-        policy.add(&p).unwrap();
-        total.add(&t).unwrap();
+
+    /// One phase: every robot ticks `per_robot` (+ 10) times.
+    fn round(&self, per_robot: u64) {
+        self.ticks.store(0, Ordering::Relaxed);
+        *self.start_at.lock().unwrap() = Instant::now() + Duration::from_millis(500);
+        self.stop.store(false, Ordering::Relaxed);
+        self.go.wait();
+        while self.ticks.load(Ordering::Relaxed) < (per_robot + 10) * ROBOTS as u64 {
+            std::thread::sleep(Duration::from_millis(20));
+        }
+        self.stop.store(true, Ordering::Relaxed);
+        self.done.wait();
     }
-    println!(
-        "{} {} {} {} {} {}",
-        us(&raw, 0.5),
-        us(&raw, 0.99),
-        us(&policy, 0.5),
-        us(&policy, 0.99),
-        us(&total, 0.5),
-        us(&total, 0.99)
-    );
+
+    /// Every round's policy and total stages.
+    fn finish(self) -> (Histogram<u64>, Histogram<u64>) {
+        let (mut policy, mut total) = (histogram(), histogram());
+        for r in self.threads {
+            let (p, t) = r.join().unwrap();
+            policy.add(&p).unwrap();
+            total.add(&t).unwrap();
+        }
+        (policy, total)
+    }
 }

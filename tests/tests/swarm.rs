@@ -35,6 +35,8 @@ struct Bus {
 
 struct Swarm {
     hub_endpoint: String,
+    /// Zenoh's low-latency transport on every session of the swarm.
+    low_latency: bool,
     /// Every other session connects here, so its puts reach every subscriber directly.
     hub: zenoh::Session,
     bus: Arc<Mutex<Bus>>,
@@ -51,21 +53,26 @@ struct Swarm {
 
 impl Swarm {
     fn peer(&self) -> ZenohEndpoints {
-        ZenohEndpoints::new(
+        let mut z = ZenohEndpoints::new(
             &["tcp/127.0.0.1:0".into()],
             std::slice::from_ref(&self.hub_endpoint),
-        )
+        );
+        z.low_latency = self.low_latency;
+        z
     }
 
     /// Hub, bus log and policy server; then runtimes and the node for one episode.
     fn start(seed: u64) -> Self {
+        Self::start_with(seed, false)
+    }
+
+    /// As [`Swarm::start`], every session on the low-latency transport if `low_latency`.
+    fn start_with(seed: u64, low_latency: bool) -> Self {
         let port = free_loopback_port().unwrap();
         let hub_endpoint = format!("tcp/127.0.0.1:{port}");
-        let hub = open_session(&ZenohEndpoints::new(
-            std::slice::from_ref(&hub_endpoint),
-            &[],
-        ))
-        .unwrap();
+        let mut hub_zenoh = ZenohEndpoints::new(std::slice::from_ref(&hub_endpoint), &[]);
+        hub_zenoh.low_latency = low_latency;
+        let hub = open_session(&hub_zenoh).unwrap();
         let keys = SwarmKeys::new(SWARM).unwrap();
         let bus = Arc::new(Mutex::new(Bus::default()));
         let (metrics_tx, metrics_rx) = mpsc::channel();
@@ -91,6 +98,7 @@ impl Swarm {
             .unwrap();
         let mut swarm = Self {
             hub_endpoint,
+            low_latency,
             hub,
             bus,
             _subscribers: vec![wheels, actions],
@@ -182,7 +190,23 @@ impl Swarm {
 
 #[test]
 fn a_dead_policy_server_stops_every_robot_and_its_return_resumes_them() {
-    let mut swarm = Swarm::start(3);
+    dead_policy_server(false);
+}
+
+/// A reproducer, not part of the suite: with the four swarm tests in parallel on a loaded
+/// 2-core machine, 1 run in 3 left one runtime without a policy server for 30 s (peers that
+/// find each other through the hub do not always connect on the low-latency transport);
+/// alone it passed 6 runs in 6. Run it with `--ignored` after a Zenoh upgrade.
+#[test]
+#[ignore = "the low-latency transport sometimes leaves a peer unconnected (docs/runtime.md)"]
+fn the_same_over_the_low_latency_transport() {
+    dead_policy_server(true);
+}
+
+/// Kill the policy server mid-episode: every robot stops within 2 ticks; restart it: the
+/// robots resume and complete the task.
+fn dead_policy_server(low_latency: bool) {
+    let mut swarm = Swarm::start_with(3, low_latency);
     swarm.wait_for_tick(20);
     let killed_at = swarm.tick();
     swarm.kill_server();

@@ -193,10 +193,11 @@ fn a_dead_policy_server_stops_every_robot_and_its_return_resumes_them() {
     dead_policy_server(false);
 }
 
-/// A reproducer, not part of the suite: with the four swarm tests in parallel on a loaded
-/// 2-core machine, 1 run in 3 left one runtime without a policy server for 30 s (peers that
-/// find each other through the hub do not always connect on the low-latency transport);
-/// alone it passed 6 runs in 6. Run it with `--ignored` after a Zenoh upgrade.
+/// A reproducer, not part of the suite: on a loaded 2-core machine it failed 3 runs of 15
+/// (2 of 8 beside the other swarm tests, 1 of 7 alone): twice one runtime never heard the
+/// policy server within 30 s (peers that find each other through the hub do not always
+/// connect on the low-latency transport), once the episode ran to its limit after the
+/// restart. Run it with `--ignored` after a Zenoh upgrade.
 #[test]
 #[ignore = "the low-latency transport sometimes leaves a peer unconnected (docs/runtime.md)"]
 fn the_same_over_the_low_latency_transport() {

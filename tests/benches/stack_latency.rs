@@ -177,23 +177,18 @@ fn parent() {
             if lost > 0.0 {
                 println!("({lost} raw pings got no echo within 1 s)");
             }
+            let transport = if low_latency {
+                "low latency"
+            } else {
+                "default"
+            };
             println!(
-                "| {} | {hz} Hz | {raw50:.0} / {raw99:.0} | {pol50:.0} / {pol99:.0} | {tot50:.0} / {tot99:.0} | {:.2} | {:.2} |",
-                if low_latency {
-                    "low latency"
-                } else {
-                    "default"
-                },
+                "| {transport} | {hz} Hz | {raw50:.0} / {raw99:.0} | {pol50:.0} / {pol99:.0} | {tot50:.0} / {tot99:.0} | {:.2} | {:.2} |",
                 tot50 / (raw50 + inference),
                 tot99 / raw99
             );
             hops.push(format!(
-                "{} {hz} Hz: {}",
-                if low_latency {
-                    "low latency"
-                } else {
-                    "default"
-                },
+                "{transport} {hz} Hz: {}",
                 hop_medians(&server.metrics().render())
             ));
             tokio.block_on(server.shutdown());

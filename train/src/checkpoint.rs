@@ -307,8 +307,14 @@ impl Checkpoint {
     pub fn consensus_net(&self) -> Option<hcswarm_bundle::onnx::ConsensusNet> {
         let k = self.consensus.as_ref()?;
         let c = &self.config.consensus;
-        let mut attention = k.attention.iter().cloned();
-        let mut next = || attention.next().expect("checked on load");
+        let [
+            class_embedding,
+            layer_embedding,
+            w_query,
+            w_key,
+            w_value,
+            w_out,
+        ]: [Vec<f32>; 6] = k.attention.clone().try_into().expect("checked on load");
         Some(hcswarm_bundle::onnx::ConsensusNet {
             obs_dim: self.actor.sizes[0] - c.size,
             spec: c.spec(),
@@ -318,12 +324,12 @@ impl Checkpoint {
                 .iter()
                 .map(|w| w.to_mlp().expect("checked on load"))
                 .collect(),
-            class_embedding: next(),
-            layer_embedding: next(),
-            w_query: next(),
-            w_key: next(),
-            w_value: next(),
-            w_out: next(),
+            class_embedding,
+            layer_embedding,
+            w_query,
+            w_key,
+            w_value,
+            w_out,
         })
     }
 

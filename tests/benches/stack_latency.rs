@@ -286,8 +286,8 @@ fn child(args: &str) {
     let per_robot = samples().div_ceil(ROBOTS as u64 * ROUNDS);
     let zenoh = endpoints(Some("tcp/127.0.0.1:0"), Some(endpoint), low_latency);
     let mut raw = histogram();
-    // One session for every raw round, connected to the echo directly: reopening it each
-    // round stalled Zenoh's low-latency transport after two rounds (no echo reached it).
+    // One session for every raw round, connected to the echo directly, so no round waits
+    // for gossip to introduce them.
     let mut raw_zenoh = zenoh.clone();
     raw_zenoh.connect = vec![endpoint.to_owned(), echo.to_owned()];
     let session = open_session(&raw_zenoh).unwrap();
@@ -389,8 +389,8 @@ fn raw_round(session: &zenoh::Session, period: Duration, per_robot: u64) -> (His
     (raw, lost)
 }
 
-/// The ten runtimes, connected once for every round (reconnecting them each round
-/// sometimes leaves one unmatched under the low-latency transport), run one phase per round.
+/// The ten runtimes, connected once for every round (no round pays for connecting), run
+/// one phase per round.
 struct Robots {
     threads: Vec<std::thread::JoinHandle<(Histogram<u64>, Histogram<u64>)>>,
     stop: Arc<AtomicBool>,

@@ -193,13 +193,10 @@ fn a_dead_policy_server_stops_every_robot_and_its_return_resumes_them() {
     dead_policy_server(false);
 }
 
-/// A reproducer, not part of the suite: on a loaded 2-core machine it failed 3 runs of 15
-/// (2 of 8 beside the other swarm tests, 1 of 7 alone): twice one runtime never heard the
-/// policy server within 30 s (peers that find each other through the hub do not always
-/// connect on the low-latency transport), once the episode ran to its limit after the
-/// restart. Run it with `--ignored` after a Zenoh upgrade.
+/// The same over Zenoh's low-latency transport: the restarted server must be found again
+/// by gossip, which on that transport used to leave a peer unconnected now and then (3 runs
+/// of 15 failed before `hcswarm-transport` let only the greater Zenoh id connect).
 #[test]
-#[ignore = "the low-latency transport sometimes leaves a peer unconnected (docs/runtime.md)"]
 fn the_same_over_the_low_latency_transport() {
     dead_policy_server(true);
 }

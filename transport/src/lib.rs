@@ -4,6 +4,11 @@
 //! Sessions run in peer mode with multicast scouting off, on the endpoints given, so tests
 //! and demos only ever talk over loopback; [`ZenohEndpoints::low_latency`] switches on
 //! Zenoh's low-latency unicast transport (QoS off), which every peer of a swarm must then use.
+//!
+//! Under the low-latency transport, of two peers that learn of each other by gossip only the
+//! one with the greater Zenoh id connects: that transport holds a single link, and when both
+//! peers opened one at the same instant each kept the other's and refused its own, so both
+//! links closed and the pair stayed unconnected (gossip does not retry).
 
 use serde::{Deserialize, Serialize};
 
@@ -17,7 +22,8 @@ pub struct ZenohEndpoints {
     pub listen: Vec<String>,
     /// Endpoints to connect to.
     pub connect: Vec<String>,
-    /// Zenoh's low-latency unicast transport, with QoS off. Every session of a swarm must
+    /// Zenoh's low-latency unicast transport, with QoS off; peers found by gossip are then
+    /// connected by the one with the greater Zenoh id only. Every session of a swarm must
     /// agree on it. By default off.
     #[serde(default)]
     pub low_latency: bool,
@@ -50,6 +56,10 @@ pub fn zenoh_config(endpoints: &ZenohEndpoints) -> zenoh::Result<zenoh::Config> 
     if endpoints.low_latency {
         config.insert_json5("transport/unicast/lowlatency", "true")?;
         config.insert_json5("transport/unicast/qos/enabled", "false")?;
+        config.insert_json5(
+            "scouting/gossip/autoconnect_strategy",
+            r#"{ peer: { to_router: "always", to_peer: "greater-zid" } }"#,
+        )?;
     }
     Ok(config)
 }

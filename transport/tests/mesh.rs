@@ -1,0 +1,58 @@
+//! Real Zenoh sessions on loopback: peers that only know a hub find each other by gossip and
+//! end up fully connected, on both transports.
+
+use hcswarm_transport::{ZenohEndpoints, free_loopback_port, open_session};
+use std::collections::HashSet;
+use std::time::{Duration, Instant};
+use zenoh::Wait;
+
+/// Opens a hub and `peers` sessions connecting to it, all at once; returns after every
+/// peer is connected to every other session, or panics naming the ones that are not.
+fn full_mesh(peers: usize, low_latency: bool) {
+    let hub_endpoint = format!("tcp/127.0.0.1:{}", free_loopback_port().unwrap());
+    let mut hub = ZenohEndpoints::new(std::slice::from_ref(&hub_endpoint), &[]);
+    hub.low_latency = low_latency;
+    let hub = open_session(&hub).unwrap();
+    let mut peer = ZenohEndpoints::new(&["tcp/127.0.0.1:0".into()], &[hub_endpoint]);
+    peer.low_latency = low_latency;
+    let sessions: Vec<zenoh::Session> = std::thread::scope(|scope| {
+        let opening: Vec<_> = (0..peers)
+            .map(|_| scope.spawn(|| open_session(&peer).unwrap()))
+            .collect();
+        opening.into_iter().map(|h| h.join().unwrap()).collect()
+    });
+    let deadline = Instant::now() + Duration::from_secs(10);
+    loop {
+        let missing: Vec<(usize, usize)> = sessions
+            .iter()
+            .enumerate()
+            .map(|(i, s)| (i, s.info().peers_zid().wait().collect::<HashSet<_>>().len()))
+            .filter(|&(_, connected)| connected < peers)
+            .collect();
+        if missing.is_empty() {
+            break;
+        }
+        assert!(
+            Instant::now() < deadline,
+            "after 10 s, peers (index, sessions connected of {peers}) short of the mesh: {missing:?}"
+        );
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    for s in sessions {
+        s.close().wait().unwrap();
+    }
+    hub.close().wait().unwrap();
+}
+
+/// One test, so the rounds never overlap: Zenoh's runtimes are shared by every session of a
+/// process, and sessions closing in one test stalled the gossip of another.
+#[test]
+fn peers_introduced_by_a_hub_connect_to_each_other_on_both_transports() {
+    for _ in 0..3 {
+        full_mesh(6, false);
+        // The low-latency transport holds one link per pair: two peers opening one at the
+        // same instant used to close both and stay apart (1 round in 1 failed); only the
+        // greater Zenoh id connects now.
+        full_mesh(6, true);
+    }
+}

@@ -12,7 +12,8 @@
 //! swarm-runtime issue: p50 <= 1.5 x (raw p50 + inference) and p99 <= 2 x raw p99.
 //!
 //! Run with: `cargo bench -p hcswarm-tests --bench stack_latency`
-//! (`HCSWARM_BENCH_SAMPLES` sets the samples per phase, default 1000).
+//! (`HCSWARM_BENCH_SAMPLES` sets the samples per phase, default 1000;
+//! `HCSWARM_BENCH_TRANSPORT=default` or `low-latency` measures one transport only).
 
 use hcswarm_adapters::{AdapterError, RobotAdapter, Sensed};
 use hcswarm_core::{Task, WheelSpeeds};
@@ -103,6 +104,16 @@ fn inference_p50_us(bundle: &Path) -> f64 {
     us(&h, 0.5)
 }
 
+/// The transports to measure: both, or the one `HCSWARM_BENCH_TRANSPORT` names (`default`
+/// or `low-latency`).
+fn transports() -> Vec<bool> {
+    match std::env::var("HCSWARM_BENCH_TRANSPORT").as_deref() {
+        Ok("default") => vec![false],
+        Ok("low-latency") => vec![true],
+        _ => vec![false, true],
+    }
+}
+
 fn parent() {
     let bundle = bundle_dir();
     let inference = inference_p50_us(&bundle);
@@ -118,7 +129,7 @@ fn parent() {
     println!("|---|---|---|---|---|---|---|");
     let tokio = tokio::runtime::Runtime::new().unwrap();
     let mut hops = Vec::new();
-    for low_latency in [false, true] {
+    for low_latency in transports() {
         for hz in [10u32, 30] {
             let port = free_loopback_port().unwrap();
             let endpoint = format!("tcp/127.0.0.1:{port}");

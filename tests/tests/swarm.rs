@@ -194,9 +194,12 @@ fn a_dead_policy_server_stops_every_robot_and_its_return_resumes_them() {
 }
 
 /// The same over Zenoh's low-latency transport: the restarted server must be found again
-/// by gossip, which on that transport used to leave a peer unconnected now and then (3 runs
-/// of 15 failed before `hcswarm-transport` let only the greater Zenoh id connect).
+/// by gossip. A reproducer, not part of the suite: 3 runs of 15 failed (a runtime never heard
+/// the restarted server) before `hcswarm-transport` let only the greater Zenoh id connect,
+/// 0 of 14 since; it stays out of the suite because that transport still deadlocks inside
+/// Zenoh now and then while peers connect (docs/runtime.md, "Latency").
 #[test]
+#[ignore = "Zenoh 1.10's low-latency transport deadlocks now and then while peers connect (docs/runtime.md)"]
 fn the_same_over_the_low_latency_transport() {
     dead_policy_server(true);
 }

@@ -63,8 +63,8 @@ fn peers_introduced_by_a_hub_connect_to_each_other() {
 
 /// The low-latency transport holds one link per pair: two peers opening one at the same
 /// instant closed both and stayed apart (5 runs of 5 failed); only the greater Zenoh id
-/// connects now, and that race is gone. Ignored as a reproducer of what remains: about 1 run
-/// in 10 still fails, on a deadlock inside Zenoh (docs/runtime.md, "Latency").
+/// connects now, and that race is gone. Ignored as a reproducer of what remains: 9 runs of
+/// 120 still failed, on a deadlock inside Zenoh (docs/runtime.md, "Latency").
 #[test]
 #[ignore = "Zenoh 1.10's low-latency transport deadlocks now and then while peers connect (docs/runtime.md)"]
 fn the_same_over_the_low_latency_transport() {

@@ -24,7 +24,9 @@ pub struct ZenohArgs {
     /// Zenoh endpoints to connect to.
     #[arg(long, default_value = "tcp/127.0.0.1:7447")]
     pub connect: Vec<String>,
-    /// Zenoh's low-latency transport (every process of the swarm must use it too).
+    /// Zenoh's low-latency transport (every process of the swarm must use it too). Opt-in:
+    /// Zenoh 1.10 can deadlock on it while peers connect; run it with
+    /// ZENOH_RUNTIME='(rx: (worker_threads: 4))' (docs/runtime.md, "Latency").
     #[arg(long)]
     pub low_latency: bool,
 }

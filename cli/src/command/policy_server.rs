@@ -32,7 +32,9 @@ pub struct PolicyServerArgs {
     /// Zenoh endpoints to connect to.
     #[arg(long)]
     pub connect: Vec<String>,
-    /// Zenoh's low-latency transport (every process of the swarm must use it too).
+    /// Zenoh's low-latency transport (every process of the swarm must use it too). Opt-in:
+    /// Zenoh 1.10 can deadlock on it while peers connect; run it with
+    /// ZENOH_RUNTIME='(rx: (worker_threads: 4))' (docs/runtime.md, "Latency").
     #[arg(long)]
     pub low_latency: bool,
     /// Largest upload accepted, in MiB.

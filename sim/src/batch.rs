@@ -146,6 +146,22 @@ impl BatchedEnv {
     pub fn config(&self) -> &TaskConfig {
         &self.config
     }
+    /// Sets every environment's prey flee speed ([`Env::set_prey_speed_fraction`]).
+    pub fn set_prey_speed_fraction(&mut self, fraction: f32) -> Result<(), crate::SimError> {
+        for env in &mut self.envs {
+            env.set_prey_speed_fraction(fraction)?;
+        }
+        self.config.prey_speed_fraction = fraction;
+        Ok(())
+    }
+    /// Sets every environment's share of in-sight prey starts
+    /// ([`Env::set_prey_in_sight_share`]).
+    pub fn set_prey_in_sight_share(&mut self, share: f32) -> Result<(), crate::SimError> {
+        for env in &mut self.envs {
+            env.set_prey_in_sight_share(share)?;
+        }
+        Ok(())
+    }
     pub fn batch_size(&self) -> usize {
         self.envs.len()
     }

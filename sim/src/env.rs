@@ -116,6 +116,9 @@ pub struct Env {
     /// Collisions (robot pairs + robot-obstacle contacts) in the current episode.
     episode_collisions: u32,
     episode_return: f32,
+    /// Predator-Prey training curriculum: the share of episodes whose prey starts in sight
+    /// of a predator (0 outside a curriculum: the task's own starts).
+    prey_in_sight_share: f32,
 }
 
 impl Env {
@@ -143,6 +146,7 @@ impl Env {
             measurements: vec![Measurement::default(); history],
             episode_collisions: 0,
             episode_return: 0.0,
+            prey_in_sight_share: 0.0,
             config,
         };
         env.reset();
@@ -151,6 +155,33 @@ impl Env {
 
     pub fn config(&self) -> &TaskConfig {
         &self.config
+    }
+
+    /// Sets the prey's flee speed (fraction of the robots' top speed) from the next control
+    /// step on, as a training curriculum does; every other parameter stays fixed for the
+    /// life of the environment.
+    pub fn set_prey_speed_fraction(&mut self, fraction: f32) -> Result<(), crate::SimError> {
+        if !(fraction.is_finite() && fraction > 0.0) {
+            return Err(crate::SimError::Config(format!(
+                "prey_speed_fraction must be a positive number, got {fraction}"
+            )));
+        }
+        self.config.prey_speed_fraction = fraction;
+        Ok(())
+    }
+
+    /// Makes this share of the next episodes (0 to 1) start with the prey in sight of a
+    /// predator, 0.25 m to 90 % of the sensing radius from the nearest one, as a training
+    /// curriculum does; the others start as the task does. At 0 (the default) no draw is
+    /// made, so episodes are those of the task bit for bit.
+    pub fn set_prey_in_sight_share(&mut self, share: f32) -> Result<(), crate::SimError> {
+        if !(0.0..=1.0).contains(&share) {
+            return Err(crate::SimError::Config(format!(
+                "the share of in-sight prey starts must be in [0, 1], got {share}"
+            )));
+        }
+        self.prey_in_sight_share = share;
+        Ok(())
     }
 
     pub fn world(&self) -> &World {
@@ -233,13 +264,21 @@ impl Env {
         match self.config.task {
             Task::PredatorPrey => {
                 let clearance = self.config.start_wall_clearance_m;
+                let in_sight = self.prey_in_sight_share > 0.0
+                    && self.rng.random::<f32>() < self.prey_in_sight_share;
+                let (near, far) = if in_sight {
+                    (0.25, 0.9 * self.config.sensing_radius_m)
+                } else {
+                    (self.config.prey_start_distance_m, f32::INFINITY)
+                };
                 let mut p = Point::origin();
                 for _ in 0..1000 {
                     p = self.random_point(a - clearance);
-                    if starts
+                    let nearest = starts
                         .iter()
-                        .all(|q| (*q - p).norm() >= self.config.prey_start_distance_m)
-                    {
+                        .map(|q| (*q - p).norm())
+                        .fold(f32::INFINITY, f32::min);
+                    if (near..=far).contains(&nearest) {
                         break;
                     }
                 }
@@ -823,6 +862,65 @@ mod tests {
         assert!(e.completed());
         e.set_prey(Point::new(0.5, 0.0));
         assert!(!e.completed());
+    }
+
+    #[test]
+    fn a_fleeing_prey_runs_at_the_speed_it_is_set_to() {
+        let mut e = env(Task::PredatorPrey, 3);
+        let top = e.config().calibration.top_speed();
+        let flee_speed = |e: &mut Env| {
+            // One predator 0.3 m from the prey in the middle of the arena: it flees.
+            e.set_robots(&[
+                pose(0.0, 0.0, 0.0),
+                pose(-1.2, 1.2, 0.0),
+                pose(1.2, -1.2, 0.0),
+            ]);
+            e.set_prey(Point::new(0.3, 0.0));
+            e.step(&[[0.0, 0.0]; 3]);
+            e.prey().unwrap().velocity.norm() / top
+        };
+        let own = e.config().prey_speed_fraction;
+        assert!((flee_speed(&mut e) - own).abs() < 1e-4);
+        e.set_prey_speed_fraction(0.5).unwrap();
+        assert!((flee_speed(&mut e) - 0.5).abs() < 1e-4);
+        assert!(e.set_prey_speed_fraction(0.0).is_err());
+        assert!(e.set_prey_speed_fraction(f32::NAN).is_err());
+        assert_eq!(
+            e.config().prey_speed_fraction,
+            0.5,
+            "a refused speed changes nothing"
+        );
+    }
+
+    #[test]
+    fn in_sight_prey_starts_are_drawn_only_when_asked() {
+        let nearest = |e: &Env| {
+            let prey = e.prey().unwrap().position;
+            e.world()
+                .robots
+                .iter()
+                .map(|r| (r.position() - prey).norm())
+                .fold(f32::INFINITY, f32::min)
+        };
+        let mut task = env(Task::PredatorPrey, 3);
+        let mut zero = env(Task::PredatorPrey, 3);
+        zero.set_prey_in_sight_share(0.0).unwrap();
+        let mut easy = env(Task::PredatorPrey, 3);
+        easy.set_prey_in_sight_share(1.0).unwrap();
+        let sensing = task.config().sensing_radius_m;
+        for _ in 0..20 {
+            task.reset();
+            zero.reset();
+            easy.reset();
+            assert!(nearest(&task) >= task.config().prey_start_distance_m);
+            assert_eq!(zero.prey().unwrap().position, task.prey().unwrap().position);
+            let d = nearest(&easy);
+            assert!(
+                (0.25..=0.9 * sensing).contains(&d),
+                "in-sight start at {d} m"
+            );
+        }
+        assert!(easy.set_prey_in_sight_share(1.5).is_err());
     }
 
     #[test]

@@ -134,6 +134,63 @@ pub struct TrainConfig {
     pub threads: usize,
     /// HC-MARL's consensus (ignored by the other algorithms).
     pub consensus: ConsensusConfig,
+    /// A training curriculum (off by default; evaluation always runs the task itself).
+    pub curriculum: CurriculumConfig,
+}
+
+/// Eases a task during training and hardens it back to the task itself as the run goes on:
+/// every eased parameter moves linearly from its start value to the task's own by `until` of
+/// the run. Evaluation and bundles always face the task itself.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct CurriculumConfig {
+    /// Predator-Prey: the prey's flee speed at the start of the run, as a fraction of the
+    /// robots' top speed (the task's own is 1.25). 0 (the default) leaves the speed alone.
+    pub prey_speed_start: f32,
+    /// Predator-Prey: the share of episodes at the start of the run whose prey starts in
+    /// sight of a predator (0.25 m to 90 % of the sensing radius from the nearest one; the
+    /// task's own share is 0). 0 (the default) leaves the starts alone.
+    pub prey_in_sight_start: f32,
+    /// Fraction of the run's updates after which the task is itself. By default 0.5.
+    pub until: f64,
+}
+
+impl Default for CurriculumConfig {
+    fn default() -> Self {
+        Self {
+            prey_speed_start: 0.0,
+            prey_in_sight_start: 0.0,
+            until: 0.5,
+        }
+    }
+}
+
+impl CurriculumConfig {
+    /// Whether any parameter is eased.
+    pub fn is_on(&self) -> bool {
+        self.prey_speed_start > 0.0 || self.prey_in_sight_start > 0.0
+    }
+
+    /// How far the curriculum has come at `progress` (0 to 1) of the run: 0 at the start,
+    /// 1 from `until` on.
+    fn done(&self, progress: f64) -> f32 {
+        (progress / self.until).clamp(0.0, 1.0) as f32
+    }
+
+    /// The prey's flee speed at `progress` of a run whose task sets `task_speed`, or `None`
+    /// when the speed is not eased.
+    pub fn prey_speed(&self, progress: f64, task_speed: f32) -> Option<f32> {
+        (self.prey_speed_start > 0.0).then(|| {
+            self.prey_speed_start + (task_speed - self.prey_speed_start) * self.done(progress)
+        })
+    }
+
+    /// The share of in-sight prey starts at `progress`, or `None` when the starts are not
+    /// eased.
+    pub fn prey_in_sight_share(&self, progress: f64) -> Option<f32> {
+        (self.prey_in_sight_start > 0.0)
+            .then(|| self.prey_in_sight_start * (1.0 - self.done(progress)))
+    }
 }
 
 /// HC-MARL's consensus builders and attention fusion (DESIGN.md, "The algorithm"). Defaults
@@ -239,6 +296,7 @@ impl Default for TrainConfig {
             eval_episodes: 20,
             threads: 2,
             consensus: ConsensusConfig::default(),
+            curriculum: CurriculumConfig::default(),
         }
     }
 }
@@ -358,6 +416,31 @@ impl TrainConfig {
         }
         if self.algo == Algorithm::Hcmarl {
             self.consensus.validate()?;
+        }
+        let curriculum = &self.curriculum;
+        if !(curriculum.prey_speed_start.is_finite() && curriculum.prey_speed_start >= 0.0) {
+            return bad(format!(
+                "curriculum.prey_speed_start must be zero (off) or positive, got {}",
+                curriculum.prey_speed_start
+            ));
+        }
+        if !(0.0..=1.0).contains(&curriculum.prey_in_sight_start) {
+            return bad(format!(
+                "curriculum.prey_in_sight_start must be in [0, 1], got {}",
+                curriculum.prey_in_sight_start
+            ));
+        }
+        if curriculum.is_on() && self.task != Task::PredatorPrey {
+            return bad(format!(
+                "the curriculum's prey keys apply to predator-prey only, not {}",
+                self.task
+            ));
+        }
+        if !(curriculum.until > 0.0 && curriculum.until <= 1.0) {
+            return bad(format!(
+                "curriculum.until must be in (0, 1], got {}",
+                curriculum.until
+            ));
         }
         Ok(())
     }
@@ -497,5 +580,33 @@ mod tests {
         assert!(error(&format!("{hcmarl}teacher_momentum = 1.5")).contains("teacher_momentum"));
         assert!(error(&format!("{hcmarl}tau = 1.0")).contains("tau"));
         assert!(error("agents = \"three\"").contains("agents"));
+        let pp = "task = \"predator-prey\"\n[curriculum]\n";
+        assert!(error(&format!("{pp}prey_speed_start = -0.5")).contains("prey_speed_start"));
+        assert!(error(&format!("{pp}prey_in_sight_start = 2")).contains("prey_in_sight_start"));
+        assert!(error(&format!("{pp}until = 0")).contains("curriculum.until"));
+        assert!(
+            error("[curriculum]\nprey_speed_start = 0.5").contains("predator-prey only"),
+            "the prey curriculum on rendezvous is refused"
+        );
+    }
+
+    #[test]
+    fn the_prey_curriculum_ramps_linearly_then_holds_the_task() {
+        let off = CurriculumConfig::default();
+        assert!(!off.is_on());
+        assert_eq!(off.prey_speed(0.0, 1.25), None);
+        assert_eq!(off.prey_in_sight_share(0.0), None);
+        let on = CurriculumConfig {
+            prey_speed_start: 0.5,
+            prey_in_sight_start: 0.8,
+            until: 0.6,
+        };
+        let speed = |p| on.prey_speed(p, 1.25).unwrap();
+        let share = |p| on.prey_in_sight_share(p).unwrap();
+        assert_eq!((speed(0.0), share(0.0)), (0.5, 0.8));
+        assert!((speed(0.3) - 0.875).abs() < 1e-6, "{}", speed(0.3));
+        assert!((share(0.3) - 0.4).abs() < 1e-6, "{}", share(0.3));
+        assert_eq!((speed(0.6), share(0.6)), (1.25, 0.0));
+        assert_eq!((speed(0.9), share(0.9)), (1.25, 0.0));
     }
 }

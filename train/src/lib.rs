@@ -22,7 +22,9 @@ pub mod run;
 pub mod trainer;
 pub mod value_norm;
 
-pub use config::{Algorithm, ConfigError, ConsensusConfig, TrainConfig, task_config};
+pub use config::{
+    Algorithm, ConfigError, ConsensusConfig, CurriculumConfig, TrainConfig, task_config,
+};
 pub use trainer::{Trainer, TrainerState, UpdateMetrics};
 
 /// Why training, export or evaluation failed.

@@ -46,6 +46,8 @@ pub const METRICS_COLUMNS: &[&str] = &[
     "usage_entropy",
     "agreement",
     "agreement_chance",
+    "prey_speed",
+    "prey_in_sight_share",
 ];
 
 /// Columns of `consensus.csv` (HC-MARL runs): one row per update and layer.
@@ -90,6 +92,8 @@ fn metrics_row(m: &UpdateMetrics) -> String {
         m.usage_entropy,
         m.agreement,
         m.agreement_chance,
+        m.prey_speed,
+        m.prey_in_sight_share,
     ];
     v.iter()
         .map(|x| format!("{x}"))

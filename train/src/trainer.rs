@@ -12,7 +12,7 @@ use crate::value_norm::ValueNorm;
 use burn::module::Module;
 use burn::optim::ModuleOptimizer;
 use burn::tensor::{Device, Tensor};
-use hcswarm_core::ObservationHistory;
+use hcswarm_core::{ObservationHistory, Task};
 use hcswarm_sim::{BatchedEnv, EpisodeInfo};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -78,6 +78,12 @@ pub struct UpdateMetrics {
     pub agreement_chance: f64,
     /// HC-MARL: the same figures per layer.
     pub layers: Vec<LayerUsage>,
+    /// Predator-Prey: the prey's flee speed this rollout, as a fraction of the robots' top
+    /// speed (the curriculum's, or the task's own; NaN for the other tasks).
+    pub prey_speed: f64,
+    /// Predator-Prey: the curriculum's share of in-sight prey starts this rollout (0 without
+    /// it; NaN for the other tasks).
+    pub prey_in_sight_share: f64,
 }
 
 /// Everything a run carries from one update to the next.
@@ -408,9 +414,25 @@ impl Trainer {
         let mut rng = ChaCha8Rng::seed_from_u64(
             self.config.seed.wrapping_add(0x5EED) ^ (self.update as u64) << 20,
         );
+        let progress = self.update as f64 / self.config.updates().max(1) as f64;
+        let task_speed = task_config(&self.config).prey_speed_fraction;
+        let curriculum = &self.config.curriculum;
+        if let Some(speed) = curriculum.prey_speed(progress, task_speed) {
+            self.env.set_prey_speed_fraction(speed)?;
+        }
+        if let Some(share) = curriculum.prey_in_sight_share(progress) {
+            self.env.set_prey_in_sight_share(share)?;
+        }
+        let (prey_speed, prey_in_sight_share) = if self.config.task == Task::PredatorPrey {
+            (
+                f64::from(self.env.config().prey_speed_fraction),
+                f64::from(curriculum.prey_in_sight_share(progress).unwrap_or(0.0)),
+            )
+        } else {
+            (f64::NAN, f64::NAN)
+        };
         let episodes = self.collect(&mut rng)?;
         let rollout_s = start.elapsed().as_secs_f64();
-        let progress = self.update as f64 / self.config.updates().max(1) as f64;
         let anneal = if self.config.lr_anneal {
             1.0 - progress
         } else {
@@ -463,6 +485,8 @@ impl Trainer {
         self.env_steps += collected;
         let n = self.env.n_agents() as u64;
         metrics.update = self.update;
+        metrics.prey_speed = prey_speed;
+        metrics.prey_in_sight_share = prey_in_sight_share;
         metrics.env_steps = self.env_steps;
         metrics.agent_steps = self.env_steps * n;
         metrics.wall_s = self.wall_s();

@@ -237,3 +237,49 @@ fn export_with_a_chosen_name_and_version() {
     };
     assert!(export_bundle(&ckpt, &dir.path().join("x"), &bad, &[]).is_err());
 }
+
+#[test]
+fn the_prey_curriculum_eases_the_task_and_hands_it_back_by_its_end() {
+    let dir = tempfile::tempdir().unwrap();
+    let config = TrainConfig {
+        curriculum: hcswarm_train::CurriculumConfig {
+            prey_speed_start: 0.5,
+            prey_in_sight_start: 1.0,
+            until: 0.5,
+        },
+        ..small(Task::PredatorPrey, 8 * 16 * 4)
+    };
+    let mut eased = Vec::new();
+    train(config.clone(), dir.path(), false, device(), &mut |m, _| {
+        eased.push((m.prey_speed, m.prey_in_sight_share))
+    })
+    .unwrap();
+    let task = f64::from(task_config(&config).prey_speed_fraction);
+    // Updates start at progress 0, 1/4, 2/4 and 3/4 of the run.
+    let expected = [
+        (0.5, 1.0),
+        (0.5 + (task - 0.5) * 0.5, 0.5),
+        (task, 0.0),
+        (task, 0.0),
+    ];
+    for (got, want) in eased.iter().zip(expected) {
+        assert!(
+            (got.0 - want.0).abs() < 1e-6 && (got.1 - want.1).abs() < 1e-6,
+            "eased {eased:?}, expected {expected:?}"
+        );
+    }
+    let csv = std::fs::read_to_string(dir.path().join("metrics.csv")).unwrap();
+    let header: Vec<&str> = csv.lines().next().unwrap().split(',').collect();
+    let column = |name: &str| header.iter().position(|c| *c == name).unwrap();
+    let first: Vec<&str> = csv.lines().nth(1).unwrap().split(',').collect();
+    assert_eq!(
+        first[column("prey_speed")],
+        "0.5",
+        "metrics.csv records the curriculum"
+    );
+    assert_eq!(first[column("prey_in_sight_share")], "1");
+    // Evaluation and the bundle's figures run the task itself (`task_config`), never the
+    // curriculum's prey.
+    let own = hcswarm_sim::TaskConfig::new(Task::PredatorPrey, 3).prey_speed_fraction;
+    assert_eq!(task_config(&config).prey_speed_fraction, own);
+}

@@ -124,6 +124,9 @@ pub fn run_train(args: TrainArgs) -> Result<()> {
             m.success_rate * 100.0,
             m.episode_steps
         );
+        if m.prey_speed.is_finite() {
+            msg.push_str(&format!(", prey speed {:.2}", m.prey_speed));
+        }
         if m.agreement.is_finite() {
             // HC-MARL: is the consensus shared, and does it carry anything?
             msg.push_str(&format!(

@@ -151,6 +151,13 @@ impl MlpNet {
     }
 }
 
+/// Cap of the actor's log standard deviation: a standard deviation of 1, the half-width of the
+/// action range. Sampled actions are clipped to [-1, 1], so a wider Gaussian acts almost the
+/// same (bang-bang noise) while the entropy bonus keeps paying for it: without the cap, a task
+/// whose returns barely depend on the policy (Predator-Prey before its first captures) drove
+/// the standard deviation past 15 and the policy into noise (docs/training.md).
+pub const LOG_STD_MAX: f32 = 0.0;
+
 /// The shared actor: a diagonal Gaussian whose mean is the tanh-squashed MLP output (the
 /// deterministic action, in [-1, 1]) and whose log standard deviation is a learned vector.
 #[derive(Module, Debug)]
@@ -190,6 +197,12 @@ impl Actor {
 
     fn log_std_param(values: &[f32], id: u64, device: &Device) -> Param<Tensor<1>> {
         param(id, TensorData::new(values.to_vec(), [values.len()]), device)
+    }
+
+    /// The log standard deviation the policy samples with: the learned vector, capped at
+    /// [`LOG_STD_MAX`].
+    pub fn effective_log_std(&self) -> Tensor<1> {
+        self.log_std.val().clamp_max(LOG_STD_MAX)
     }
 
     /// The deterministic action (the mean) of each row of `obs`.

@@ -13,14 +13,14 @@ pub const HALF_LN_2PI: f32 = 0.918_938_5;
 /// Log-probabilities `[rows, 1]` of `actions` under the actor's Gaussian with mean `mean`.
 pub fn log_prob(actor: &Actor, mean: Tensor<2>, actions: Tensor<2>) -> Tensor<2> {
     let [_, dims] = mean.dims();
-    let log_std = actor.log_std.val().unsqueeze::<2>();
+    let log_std = actor.effective_log_std().unsqueeze::<2>();
     let z = (actions - mean) * log_std.clone().neg().exp();
     (z.powi_scalar(2) * -0.5 - log_std).sum_dim(1) - HALF_LN_2PI * dims as f32
 }
 
 /// Entropy of the actor's Gaussian (nats, one element).
 pub fn entropy(actor: &Actor) -> Tensor<1> {
-    (actor.log_std.val() + 0.5 + HALF_LN_2PI).sum()
+    (actor.effective_log_std() + 0.5 + HALF_LN_2PI).sum()
 }
 
 /// The clipped surrogate `min(r A, clip(r) A)` per row, and the ratio `r`.
@@ -215,6 +215,34 @@ pub fn adam(eps: f32) -> ModuleOptimizer {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::nets::{LOG_STD_MAX, init_rng, to_vec};
+    use hcswarm_bundle::onnx::Activation;
+
+    #[test]
+    fn the_entropy_bonus_cannot_widen_the_policy_past_the_cap() {
+        let device = Device::flex().autodiff();
+        let actor = |log_std_init| {
+            let mut rng = init_rng(3);
+            Actor::new(3, &[4], Activation::Relu, log_std_init, 0, &mut rng, &device)
+        };
+        // Below the cap the entropy is the Gaussian's and pulls the log-std up.
+        let inside = actor(-0.5);
+        let h = entropy(&inside);
+        assert!((to_vec(h.clone())[0] - 2.0 * (-0.5 + 0.5 + HALF_LN_2PI)).abs() < 1e-6);
+        let grads = h.backward();
+        assert_eq!(to_vec(inside.log_std.val().grad(&grads).unwrap()), [1.0, 1.0]);
+        // Above it the policy samples with the capped deviation and the bonus gives nothing.
+        let outside = actor(2.0);
+        assert_eq!(to_vec(outside.effective_log_std()), [LOG_STD_MAX; 2]);
+        let h = entropy(&outside);
+        assert!((to_vec(h.clone())[0] - 2.0 * (LOG_STD_MAX + 0.5 + HALF_LN_2PI)).abs() < 1e-6);
+        let grads = h.backward();
+        let grad = outside.log_std.val().grad(&grads).map(to_vec);
+        assert!(
+            grad.as_ref().is_none_or(|g| g.iter().all(|&v| v == 0.0)),
+            "gradient past the cap: {grad:?}"
+        );
+    }
 
     #[test]
     fn shards_cover_the_range_in_order_on_any_thread_count() {

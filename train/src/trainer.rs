@@ -511,7 +511,7 @@ impl Trainer {
         let stds: Vec<f64> = self
             .actors
             .iter()
-            .flat_map(|a| to_vec(a.log_std.val().exp()))
+            .flat_map(|a| to_vec(a.effective_log_std().exp()))
             .map(f64::from)
             .collect();
         metrics.action_std = stds.iter().sum::<f64>() / stds.len() as f64;
@@ -524,7 +524,7 @@ impl Trainer {
         let stds: Vec<Vec<f32>> = nets
             .actors
             .iter()
-            .map(|a| to_vec(a.log_std.val()))
+            .map(|a| to_vec(a.effective_log_std()))
             .collect();
         let (b, n, od, sd) = (
             self.env.batch_size(),

@@ -15,6 +15,7 @@
 #
 #   scripts/experiments.sh [RUNS] [SETTING...]     SETTING: TASK:N:STEPS, e.g. rendezvous:3:2000000
 #
+# A task with a file in train/configs/ (predator-prey.toml) trains with it (--config).
 # HCSWARM selects the binary (default: target/release/hcswarm, else cargo run --release);
 # SEEDS and ALGOS narrow the runs (default "1 2 3" and "mappo happo hcmarl"); ARCHIVE moves the
 # archive.
@@ -46,9 +47,12 @@ for setting in "${settings[@]}"; do
       [ -f "$archive/$run/summary.json" ] || [ -f "$dir/eval.json" ] && continue
       resume=()
       [ -f "$dir/checkpoint.mpk" ] && resume=(--resume)
+      # A task's own settings, the same for every algorithm and seed (train/configs/).
+      config=()
+      [ -f "train/configs/$task.toml" ] && config=(--config "train/configs/$task.toml")
       echo "== $dir"
       "${hcswarm[@]}" train --algo "$algo" --task "$task" --agents "$agents" --seed "$seed" \
-        --steps "$steps" --out "$dir" "${resume[@]}" > "$dir.log" 2>&1 || {
+        --steps "$steps" --out "$dir" "${config[@]}" "${resume[@]}" > "$dir.log" 2>&1 || {
         echo "   failed, see $dir.log"; continue; }
       tail -n 2 "$dir.log"
     done

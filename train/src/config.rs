@@ -591,6 +591,14 @@ mod tests {
     }
 
     #[test]
+    fn the_shipped_predator_prey_settings_parse_and_ease_the_task() {
+        let c = TrainConfig::from_toml_str(include_str!("../configs/predator-prey.toml")).unwrap();
+        assert_eq!(c.task, Task::PredatorPrey);
+        assert!(c.curriculum.is_on());
+        assert_eq!(c.entropy_coef, 0.0);
+    }
+
+    #[test]
     fn the_prey_curriculum_ramps_linearly_then_holds_the_task() {
         let off = CurriculumConfig::default();
         assert!(!off.is_on());

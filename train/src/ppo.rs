@@ -223,14 +223,25 @@ mod tests {
         let device = Device::flex().autodiff();
         let actor = |log_std_init| {
             let mut rng = init_rng(3);
-            Actor::new(3, &[4], Activation::Relu, log_std_init, 0, &mut rng, &device)
+            Actor::new(
+                3,
+                &[4],
+                Activation::Relu,
+                log_std_init,
+                0,
+                &mut rng,
+                &device,
+            )
         };
         // Below the cap the entropy is the Gaussian's and pulls the log-std up.
         let inside = actor(-0.5);
         let h = entropy(&inside);
         assert!((to_vec(h.clone())[0] - 2.0 * (-0.5 + 0.5 + HALF_LN_2PI)).abs() < 1e-6);
         let grads = h.backward();
-        assert_eq!(to_vec(inside.log_std.val().grad(&grads).unwrap()), [1.0, 1.0]);
+        assert_eq!(
+            to_vec(inside.log_std.val().grad(&grads).unwrap()),
+            [1.0, 1.0]
+        );
         // Above it the policy samples with the capped deviation and the bonus gives nothing.
         let outside = actor(2.0);
         assert_eq!(to_vec(outside.effective_log_std()), [LOG_STD_MAX; 2]);

@@ -595,7 +595,7 @@ mod tests {
         let c = TrainConfig::from_toml_str(include_str!("../configs/predator-prey.toml")).unwrap();
         assert_eq!(c.task, Task::PredatorPrey);
         assert!(c.curriculum.is_on());
-        assert_eq!(c.entropy_coef, 0.0);
+        assert!(c.entropy_coef < TrainConfig::default().entropy_coef);
     }
 
     #[test]

@@ -420,13 +420,14 @@ impl Trainer {
         if let Some(speed) = curriculum.prey_speed(progress, task_speed) {
             self.env.set_prey_speed_fraction(speed)?;
         }
-        if let Some(share) = curriculum.prey_in_sight_share(progress) {
+        let share = curriculum.prey_in_sight_share(progress);
+        if let Some(share) = share {
             self.env.set_prey_in_sight_share(share)?;
         }
         let (prey_speed, prey_in_sight_share) = if self.config.task == Task::PredatorPrey {
             (
                 f64::from(self.env.config().prey_speed_fraction),
-                f64::from(curriculum.prey_in_sight_share(progress).unwrap_or(0.0)),
+                f64::from(share.unwrap_or(0.0)),
             )
         } else {
             (f64::NAN, f64::NAN)

@@ -41,6 +41,9 @@ enum Command {
     Export(command::train::ExportArgs),
     /// Plot learning curves of runs (mean and spread over seeds) as SVG.
     Plot(command::train::PlotArgs),
+    /// Run the MAPPO / HAPPO / HC-MARL comparison: train the missing runs, evaluate and
+    /// archive them, redraw the curves and the results table.
+    Experiment(command::experiment::ExperimentArgs),
 }
 
 fn main() -> ExitCode {
@@ -62,6 +65,7 @@ fn main() -> ExitCode {
         Command::Eval(args) => command::train::run_eval(args),
         Command::Export(args) => command::train::run_export(args),
         Command::Plot(args) => command::train::run_plot(args),
+        Command::Experiment(args) => command::experiment::run(args),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,
@@ -156,5 +160,32 @@ mod tests {
                 "{file}: a runtime per robot"
             );
         }
+    }
+
+    #[test]
+    fn the_experiment_defaults_are_the_whole_comparison() {
+        let Command::Experiment(args) = Cli::parse_from(["hcswarm", "experiment"]).command else {
+            panic!("not the experiment");
+        };
+        assert_eq!(args.seeds, vec![1, 2, 3]);
+        assert_eq!(
+            args.algos,
+            vec![
+                hcswarm_train::Algorithm::Mappo,
+                hcswarm_train::Algorithm::Happo,
+                hcswarm_train::Algorithm::Hcmarl
+            ]
+        );
+        let settings: Vec<String> = args.settings.iter().map(|s| s.to_string()).collect();
+        assert_eq!(
+            settings,
+            [
+                "rendezvous-3",
+                "rendezvous-5",
+                "navigation-3",
+                "predator-prey-3"
+            ]
+        );
+        assert_eq!(args.settings[2].steps, 20_000_000);
     }
 }

@@ -30,6 +30,7 @@ fn every_subcommand_documents_its_defaults() {
         "eval",
         "export",
         "plot",
+        "experiment",
     ] {
         // Every nested subcommand must build (clap checks argument names when it does).
         if sub == "models" {
@@ -536,6 +537,101 @@ fn train_export_eval_and_plot_as_a_user_runs_them() {
         csv.lines().count(),
         1 + 4,
         "two more updates of 8 x 16 env-steps"
+    );
+}
+
+#[test]
+fn experiment_trains_what_is_missing_then_archives_and_tabulates() {
+    let dir = tempfile::tempdir().unwrap();
+    let configs = dir.path().join("configs");
+    std::fs::create_dir(&configs).unwrap();
+    // The task's own settings, as train/configs/ holds them.
+    std::fs::write(
+        configs.join("rendezvous.toml"),
+        "envs = 8\nrollout = 16\nepochs = 1\neval_episodes = 2\n",
+    )
+    .unwrap();
+    let runs = dir.path().join("runs");
+    let archive = dir.path().join("results/runs");
+    let experiment = |extra: &[&str]| {
+        let mut args = vec![
+            "experiment",
+            "rendezvous:2:256",
+            "--seeds",
+            "1,2",
+            "--algos",
+            "mappo",
+            "--runs",
+            runs.to_str().unwrap(),
+            "--archive",
+            archive.to_str().unwrap(),
+            "--configs",
+            configs.to_str().unwrap(),
+        ];
+        args.extend_from_slice(extra);
+        let out = hcswarm(&args);
+        assert_success(&out);
+        String::from_utf8_lossy(&out.stdout).into_owned()
+    };
+    let first = experiment(&[]);
+    assert!(first.contains("archived 2 run(s)"), "{first}");
+    for seed in [1, 2] {
+        let run = archive.join(format!("rendezvous-2/mappo-s{seed}"));
+        let summary: serde_json::Value =
+            serde_json::from_slice(&std::fs::read(run.join("summary.json")).unwrap()).unwrap();
+        assert_eq!(summary["env_steps"], 256, "two updates of 8 x 16 env-steps");
+        assert!(summary["steps_safe"].as_f64().unwrap() > 0.0);
+        let config = std::fs::read_to_string(run.join("config.toml")).unwrap();
+        assert!(
+            config.contains("envs = 8") && config.contains(&format!("seed = {seed}")),
+            "{config}"
+        );
+        let metrics = std::fs::read_to_string(run.join("metrics.csv")).unwrap();
+        assert_eq!(metrics.lines().count(), 1 + 2, "{metrics}");
+    }
+    let results = dir.path().join("results");
+    let table = std::fs::read_to_string(results.join("results.md")).unwrap();
+    assert!(
+        table.contains("| rendezvous-2 | mappo | 2 | 256 | "),
+        "{table}"
+    );
+    let json: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(results.join("results.json")).unwrap()).unwrap();
+    assert_eq!(
+        json["rendezvous-2/mappo"]["env_steps"],
+        serde_json::json!([256, 256])
+    );
+    let curves = std::fs::read_to_string(results.join("rendezvous-2-learning_curves.svg")).unwrap();
+    assert!(curves.contains("mappo rendezvous N=2 (2 seeds)"));
+
+    // Called again it trains nothing: finished runs are skipped, archived ones kept.
+    let checkpoint = runs.join("rendezvous-2/mappo-s1/checkpoint.mpk");
+    let written = std::fs::metadata(&checkpoint).unwrap().modified().unwrap();
+    let again = experiment(&[]);
+    assert!(again.contains("archived 0 run(s)"), "{again}");
+    assert_eq!(
+        std::fs::metadata(&checkpoint).unwrap().modified().unwrap(),
+        written
+    );
+    // The archive alone rebuilds the same table once the runs are gone.
+    std::fs::remove_dir_all(&runs).unwrap();
+    std::fs::remove_file(results.join("results.md")).unwrap();
+    experiment(&["--no-train"]);
+    assert_eq!(
+        std::fs::read_to_string(results.join("results.md")).unwrap(),
+        table
+    );
+    assert!(
+        !runs.join("rendezvous-2").exists(),
+        "--no-train trains nothing"
+    );
+
+    let bad = hcswarm(&["experiment", "rendezvous:3"]);
+    assert!(!bad.status.success());
+    assert!(
+        stderr(&bad).contains("TASK:ROBOTS:ENV_STEPS"),
+        "{}",
+        stderr(&bad)
     );
 }
 

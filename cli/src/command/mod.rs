@@ -2,6 +2,7 @@
 
 pub mod demo;
 pub mod epuck_emulator;
+pub mod experiment;
 pub mod models;
 pub mod policy_server;
 pub mod runtime;

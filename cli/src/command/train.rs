@@ -14,7 +14,7 @@ use hcswarm_train::plot::{Curve, plot_learning_curves};
 use hcswarm_train::{Algorithm, TrainConfig, UpdateMetrics};
 use indicatif::{ProgressBar, ProgressStyle};
 use std::io::IsTerminal;
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 
 #[derive(Args, Debug)]
 pub struct TrainArgs {
@@ -101,8 +101,33 @@ pub fn run_train(args: TrainArgs) -> Result<()> {
         print!("{}", config.to_toml());
         return Ok(());
     }
-    let updates = config.updates() as u64;
-    let bar = if std::io::stderr().is_terminal() {
+    let mut on_update = progress_reporter(config.updates() as u64, None);
+    let out = args.out.context("--out is required")?;
+    let summary =
+        hcswarm_train::run::train(config, &out, args.resume, train_device(), &mut on_update)?;
+    let s = &summary.evaluation.stats;
+    println!(
+        "trained {} updates ({} env-steps) in {:.0} s; evaluation over {} episodes: steps {:.1} ± {:.1}, success {:.0} %, collisions {:.2}",
+        summary.updates,
+        summary.env_steps,
+        summary.wall_s,
+        s.episodes,
+        s.steps_mean,
+        s.steps_std_error,
+        s.success_rate * 100.0,
+        s.collisions_mean
+    );
+    println!("bundle: {}", summary.bundle_dir.display());
+    Ok(())
+}
+
+/// Training progress from each update's figures: a progress bar on a terminal, else a log line
+/// every 10 s and at the last update; `run` names the run in the log lines.
+pub(super) fn progress_reporter(
+    updates: u64,
+    run: Option<String>,
+) -> impl FnMut(&UpdateMetrics, &TrainConfig) {
+    let bar = std::io::stderr().is_terminal().then(|| {
         let bar = ProgressBar::new(updates);
         bar.set_style(
             ProgressStyle::with_template(
@@ -111,12 +136,10 @@ pub fn run_train(args: TrainArgs) -> Result<()> {
             .expect("a valid template")
             .progress_chars("=> "),
         );
-        Some(bar)
-    } else {
-        None
-    };
+        bar
+    });
     let mut last_log = std::time::Instant::now();
-    let mut on_update = |m: &UpdateMetrics, _: &TrainConfig| {
+    move |m: &UpdateMetrics, _: &TrainConfig| {
         let mut msg = format!(
             "{:.0} agent-steps/s, return {:.2}, success {:.0} %, length {:.0}",
             m.agent_steps_per_s,
@@ -134,43 +157,40 @@ pub fn run_train(args: TrainArgs) -> Result<()> {
                 m.agreement, m.agreement_chance, m.classes_used
             ));
         }
+        let last = m.update as u64 >= updates;
         match &bar {
             Some(bar) => {
                 bar.set_position(m.update as u64);
                 bar.set_message(msg);
+                if last {
+                    bar.finish();
+                }
             }
-            None if last_log.elapsed().as_secs() >= 10 || m.update as u64 == updates => {
+            None if last_log.elapsed().as_secs() >= 10 || last => {
                 last_log = std::time::Instant::now();
-                tracing::info!(update = m.update, updates, env_steps = m.env_steps, "{msg}");
+                match &run {
+                    Some(run) => {
+                        tracing::info!(
+                            run,
+                            update = m.update,
+                            updates,
+                            env_steps = m.env_steps,
+                            "{msg}"
+                        )
+                    }
+                    None => {
+                        tracing::info!(update = m.update, updates, env_steps = m.env_steps, "{msg}")
+                    }
+                }
             }
             None => {}
         }
-    };
-    let out = args.out.context("--out is required")?;
-    let summary =
-        hcswarm_train::run::train(config, &out, args.resume, train_device(), &mut on_update)?;
-    if let Some(bar) = bar {
-        bar.finish();
     }
-    let s = &summary.evaluation.stats;
-    println!(
-        "trained {} updates ({} env-steps) in {:.0} s; evaluation over {} episodes: steps {:.1} ± {:.1}, success {:.0} %, collisions {:.2}",
-        summary.updates,
-        summary.env_steps,
-        summary.wall_s,
-        s.episodes,
-        s.steps_mean,
-        s.steps_std_error,
-        s.success_rate * 100.0,
-        s.collisions_mean
-    );
-    println!("bundle: {}", summary.bundle_dir.display());
-    Ok(())
 }
 
 /// The training device: burn's CPU backend with autodiff, unless `BURN_DEVICE` picks another
 /// compiled-in backend.
-fn train_device() -> Device {
+pub(super) fn train_device() -> Device {
     if std::env::var_os("BURN_DEVICE").is_some() {
         Device::default().autodiff()
     } else {
@@ -264,28 +284,11 @@ pub fn run_eval(args: EvalArgs) -> Result<()> {
     let name = args.policy.display().to_string();
     let (mut policy, config): (Box<dyn TeamPolicy>, TaskConfig) =
         if args.policy.join("manifest.json").exists() {
-            let files =
-                read_bundle(&args.policy).with_context(|| format!("reading bundle {name}"))?;
-            let trained_agents = files
-                .manifest
-                .hyperparameters
-                .get("agents")
-                .and_then(|v| v.as_u64())
-                .map(|v| v as usize);
-            let engine =
-                Engine::load(&files, None).with_context(|| format!("loading bundle {name}"))?;
-            let task = args.task.unwrap_or(files.manifest.task);
-            if task != files.manifest.task {
-                bail!(
-                    "bundle {name} was trained on {}, not {task}",
-                    files.manifest.task
-                );
+            let (policy, config) = bundle_policy(&args.policy, args.agents)?;
+            if let Some(task) = args.task.filter(|&t| t != config.task) {
+                bail!("bundle {name} was trained on {}, not {task}", config.task);
             }
-            let agents = args.agents.or(trained_agents).unwrap_or(3);
-            (
-                Box::new(BundlePolicy::new(engine)),
-                TaskConfig::new(task, agents),
-            )
+            (Box::new(policy), config)
         } else {
             let path = if args.policy.is_dir() {
                 args.policy.join(CHECKPOINT_FILE)
@@ -346,8 +349,27 @@ fn print_reports(reports: &[EvalReport], json: bool) {
     }
 }
 
+/// The bundle in `dir` as a team policy, and its task for `agents` robots (by default as
+/// trained; 3 for a bundle that does not record it).
+pub(super) fn bundle_policy(
+    dir: &Path,
+    agents: Option<usize>,
+) -> Result<(BundlePolicy, TaskConfig)> {
+    let name = dir.display();
+    let files = read_bundle(dir).with_context(|| format!("reading bundle {name}"))?;
+    let trained_agents = files
+        .manifest
+        .hyperparameters
+        .get("agents")
+        .and_then(|v| v.as_u64())
+        .map(|v| v as usize);
+    let engine = Engine::load(&files, None).with_context(|| format!("loading bundle {name}"))?;
+    let config = TaskConfig::new(files.manifest.task, agents.or(trained_agents).unwrap_or(3));
+    Ok((BundlePolicy::new(engine), config))
+}
+
 /// A bundle run by the policy server's engine (tract), with the server's history rule.
-struct BundlePolicy {
+pub(super) struct BundlePolicy {
     engine: Engine,
     histories: Vec<ObservationHistory>,
     episode: u64,
@@ -440,17 +462,24 @@ pub struct PlotArgs {
 }
 
 pub fn run_plot(args: PlotArgs) -> Result<()> {
+    let groups = plot_runs(&args.runs, &args.metric, &args.out)?;
+    println!("wrote {} ({groups} groups)", args.out.display());
+    Ok(())
+}
+
+/// Plots `metric` of the run directories to `out`, runs of one algorithm, task and team size
+/// as one group; returns the number of groups.
+pub(super) fn plot_runs(runs: &[PathBuf], metric: &str, out: &Path) -> Result<usize> {
     let mut groups: Vec<(String, Vec<Curve>)> = Vec::new();
-    for dir in &args.runs {
+    for dir in runs {
         let config = TrainConfig::from_toml_file(&dir.join("config.toml"))?;
         let label = format!("{} {} N={}", config.algo.name(), config.task, config.agents);
-        let curve = Curve::from_metrics_csv(&dir.join("metrics.csv"), &args.metric)?;
+        let curve = Curve::from_metrics_csv(&dir.join("metrics.csv"), metric)?;
         match groups.iter_mut().find(|(l, _)| *l == label) {
             Some((_, curves)) => curves.push(curve),
             None => groups.push((label, vec![curve])),
         }
     }
-    plot_learning_curves(&groups, &args.metric, &args.out)?;
-    println!("wrote {} ({} groups)", args.out.display(), groups.len());
-    Ok(())
+    plot_learning_curves(&groups, metric, out)?;
+    Ok(groups.len())
 }

@@ -116,26 +116,31 @@ pub struct RunResult {
 
 pub fn run(args: ExperimentArgs) -> Result<()> {
     let mut failed = Vec::new();
+    let mut archived = 0;
     if !args.no_train {
         for setting in &args.settings {
             for &seed in &args.seeds {
                 for &algo in &args.algos {
                     let run = format!("{setting}/{}-s{seed}", algo.name());
-                    if let Err(e) = train_run(&args, setting, algo, seed, &run) {
-                        eprintln!("{run}: failed: {e:#}");
-                        failed.push(run);
+                    match train_run(&args, setting, algo, seed, &run) {
+                        // Archived and tabulated at once, so a finished run survives whatever
+                        // stops the ones after it.
+                        Ok(true) => archived += refresh(&args)?.0,
+                        Ok(false) => {}
+                        Err(e) => {
+                            eprintln!("{run}: failed: {e:#}");
+                            failed.push(run);
+                        }
                     }
                 }
             }
         }
     }
-    let archived = archive_finished(&args.runs, &args.archive)?;
-    let out = results_dir(&args.archive);
-    redraw_curves(&args.archive, &out)?;
-    let table = write_results(&args.archive, &out)?;
+    let (now, table) = refresh(&args)?;
     println!(
-        "archived {archived} run(s); {}:\n{table}",
-        out.join("results.md").display()
+        "archived {} run(s); {}:\n{table}",
+        archived + now,
+        results_dir(&args.archive).join("results.md").display()
     );
     if !failed.is_empty() {
         bail!("{} run(s) failed: {}", failed.len(), failed.join(", "));
@@ -143,18 +148,27 @@ pub fn run(args: ExperimentArgs) -> Result<()> {
     Ok(())
 }
 
+/// Archives the finished runs not archived yet, redraws the curves and rewrites the table;
+/// returns how many runs it archived, and the table.
+fn refresh(args: &ExperimentArgs) -> Result<(usize, String)> {
+    let archived = archive_finished(&args.runs, &args.archive)?;
+    let out = results_dir(&args.archive);
+    redraw_curves(&args.archive, &out)?;
+    Ok((archived, write_results(&args.archive, &out)?))
+}
+
 /// Trains one run unless it is finished (archived, or with an `eval.json`); resumes it from
-/// its checkpoint when it was interrupted.
+/// its checkpoint when it was interrupted. Returns whether it trained.
 fn train_run(
     args: &ExperimentArgs,
     setting: &Setting,
     algo: Algorithm,
     seed: u64,
     run: &str,
-) -> Result<()> {
+) -> Result<bool> {
     let dir = args.runs.join(run);
     if args.archive.join(run).join("summary.json").exists() || dir.join("eval.json").exists() {
-        return Ok(());
+        return Ok(false);
     }
     let task_file = args.configs.join(format!("{}.toml", setting.task));
     let mut config = if task_file.exists() {
@@ -191,7 +205,7 @@ fn train_run(
         s.steps_mean,
         s.success_rate * 100.0
     );
-    Ok(())
+    Ok(true)
 }
 
 /// Where results.md, results.json and the curves go: the archive's parent.

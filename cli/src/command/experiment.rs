@@ -117,6 +117,12 @@ pub struct RunResult {
 pub fn run(args: ExperimentArgs) -> Result<()> {
     let mut failed = Vec::new();
     let mut archived = 0;
+    if !args.no_train && !args.configs.is_dir() {
+        tracing::warn!(
+            "no per-task settings at {}: every run trains with the default config",
+            args.configs.display()
+        );
+    }
     if !args.no_train {
         for setting in &args.settings {
             for &seed in &args.seeds {

@@ -626,6 +626,35 @@ fn experiment_trains_what_is_missing_then_archives_and_tabulates() {
         "--no-train trains nothing"
     );
 
+    // A run that cannot train is named and fails the command; the table is still rebuilt.
+    let broken = runs.join("rendezvous-2/mappo-s3");
+    std::fs::create_dir_all(&broken).unwrap();
+    std::fs::write(broken.join("checkpoint.mpk"), b"not a checkpoint").unwrap();
+    let failing = hcswarm(&[
+        "experiment",
+        "rendezvous:2:256",
+        "--seeds",
+        "3",
+        "--algos",
+        "mappo",
+        "--runs",
+        runs.to_str().unwrap(),
+        "--archive",
+        archive.to_str().unwrap(),
+        "--configs",
+        configs.to_str().unwrap(),
+    ]);
+    assert!(!failing.status.success());
+    assert!(
+        stderr(&failing).contains("1 run(s) failed: rendezvous-2/mappo-s3"),
+        "{}",
+        stderr(&failing)
+    );
+    assert_eq!(
+        std::fs::read_to_string(results.join("results.md")).unwrap(),
+        table
+    );
+
     let bad = hcswarm(&["experiment", "rendezvous:3"]);
     assert!(!bad.status.success());
     assert!(

@@ -116,7 +116,9 @@ pub struct RunResult {
 
 pub fn run(args: ExperimentArgs) -> Result<()> {
     let mut failed = Vec::new();
-    let mut archived = 0;
+    // What finished before (an earlier call stopped between training and archiving) is
+    // archived before anything trains.
+    let mut archived = if args.no_train { 0 } else { refresh(&args)?.0 };
     if !args.no_train && !args.configs.is_dir() {
         tracing::warn!(
             "no per-task settings at {}: every run trains with the default config",

@@ -596,6 +596,7 @@ mod tests {
         assert_eq!(c.task, Task::PredatorPrey);
         assert!(c.curriculum.is_on());
         assert!(c.entropy_coef < TrainConfig::default().entropy_coef);
+        assert!(c.gamma > TrainConfig::default().gamma, "a longer horizon");
     }
 
     #[test]

@@ -116,16 +116,17 @@ pub struct RunResult {
 
 pub fn run(args: ExperimentArgs) -> Result<()> {
     let mut failed = Vec::new();
-    // What finished before (an earlier call stopped between training and archiving) is
-    // archived before anything trains.
-    let mut archived = if args.no_train { 0 } else { refresh(&args)?.0 };
-    if !args.no_train && !args.configs.is_dir() {
-        tracing::warn!(
-            "no per-task settings at {}: every run trains with the default config",
-            args.configs.display()
-        );
-    }
+    let mut archived = 0;
     if !args.no_train {
+        // What finished before (an earlier call stopped between training and archiving) is
+        // archived before anything trains.
+        archived += refresh(&args)?.0;
+        if !args.configs.is_dir() {
+            tracing::warn!(
+                "no per-task settings at {}: every run trains with the default config",
+                args.configs.display()
+            );
+        }
         for setting in &args.settings {
             for &seed in &args.seeds {
                 for &algo in &args.algos {

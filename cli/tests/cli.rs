@@ -553,12 +553,12 @@ fn experiment_trains_what_is_missing_then_archives_and_tabulates() {
     .unwrap();
     let runs = dir.path().join("runs");
     let archive = dir.path().join("results/runs");
-    let experiment = |extra: &[&str]| {
+    let run_experiment = |seeds: &str, extra: &[&str]| {
         let mut args = vec![
             "experiment",
             "rendezvous:2:256",
             "--seeds",
-            "1,2",
+            seeds,
             "--algos",
             "mappo",
             "--runs",
@@ -569,7 +569,10 @@ fn experiment_trains_what_is_missing_then_archives_and_tabulates() {
             configs.to_str().unwrap(),
         ];
         args.extend_from_slice(extra);
-        let out = hcswarm(&args);
+        hcswarm(&args)
+    };
+    let experiment = |extra: &[&str]| {
+        let out = run_experiment("1,2", extra);
         assert_success(&out);
         String::from_utf8_lossy(&out.stdout).into_owned()
     };
@@ -630,20 +633,7 @@ fn experiment_trains_what_is_missing_then_archives_and_tabulates() {
     let broken = runs.join("rendezvous-2/mappo-s3");
     std::fs::create_dir_all(&broken).unwrap();
     std::fs::write(broken.join("checkpoint.mpk"), b"not a checkpoint").unwrap();
-    let failing = hcswarm(&[
-        "experiment",
-        "rendezvous:2:256",
-        "--seeds",
-        "3",
-        "--algos",
-        "mappo",
-        "--runs",
-        runs.to_str().unwrap(),
-        "--archive",
-        archive.to_str().unwrap(),
-        "--configs",
-        configs.to_str().unwrap(),
-    ]);
+    let failing = run_experiment("3", &[]);
     assert!(!failing.status.success());
     assert!(
         stderr(&failing).contains("1 run(s) failed: rendezvous-2/mappo-s3"),

@@ -225,6 +225,14 @@ fn results_dir(archive: &Path) -> PathBuf {
     }
 }
 
+/// The last component of a directory from [`subdirs`].
+fn dir_name(dir: &Path) -> String {
+    dir.file_name()
+        .expect("a directory entry has a name")
+        .to_string_lossy()
+        .into_owned()
+}
+
 /// Sorted subdirectories of `dir` (none when it does not exist).
 fn subdirs(dir: &Path) -> Result<Vec<PathBuf>> {
     let Ok(entries) = std::fs::read_dir(dir) else {
@@ -251,8 +259,7 @@ fn archive_finished(runs: &Path, archive: &Path) -> Result<usize> {
             if !dir.join("eval.json").exists() {
                 continue;
             }
-            let name = |p: &Path| p.file_name().unwrap().to_string_lossy().into_owned();
-            let dst = archive.join(name(&setting)).join(name(&dir));
+            let dst = archive.join(dir_name(&setting)).join(dir_name(&dir));
             if dst.join("summary.json").exists() {
                 continue;
             }
@@ -371,7 +378,7 @@ fn redraw_curves(archive: &Path, out: &Path) -> Result<()> {
         if runs.is_empty() {
             continue;
         }
-        let name = setting.file_name().unwrap().to_string_lossy().into_owned();
+        let name = dir_name(&setting);
         plot_runs(
             &runs,
             "episode_return",
@@ -379,12 +386,7 @@ fn redraw_curves(archive: &Path, out: &Path) -> Result<()> {
         )?;
         let hcmarl: Vec<PathBuf> = runs
             .iter()
-            .filter(|d| {
-                d.file_name()
-                    .unwrap()
-                    .to_string_lossy()
-                    .starts_with("hcmarl-")
-            })
+            .filter(|d| dir_name(d).starts_with("hcmarl-"))
             .cloned()
             .collect();
         if !hcmarl.is_empty() {
@@ -416,8 +418,14 @@ pub fn read_archive(archive: &Path) -> Result<(BTreeMap<String, Group>, Vec<Stri
     let mut groups: BTreeMap<String, Group> = BTreeMap::new();
     let mut uncurved = Vec::new();
     for setting in subdirs(archive)? {
-        let setting_name = setting.file_name().unwrap().to_string_lossy().into_owned();
+        let setting_name = dir_name(&setting);
+        // A setting's curves are drawn once one of its runs has metrics; only there is a run
+        // without them missing.
+        let mut curved = false;
+        let mut without_metrics = Vec::new();
         for run in subdirs(&setting)? {
+            let has_metrics = run.join("metrics.csv").exists();
+            curved |= has_metrics;
             let path = run.join("summary.json");
             if !path.exists() {
                 continue;
@@ -425,7 +433,7 @@ pub fn read_archive(archive: &Path) -> Result<(BTreeMap<String, Group>, Vec<Stri
             let text = std::fs::read_to_string(&path)?;
             let r: RunResult = serde_json::from_str(&text)
                 .with_context(|| format!("parsing {}", path.display()))?;
-            let run_name = run.file_name().unwrap().to_string_lossy().into_owned();
+            let run_name = dir_name(&run);
             let algo = run_name
                 .rsplit_once("-s")
                 .map_or(run_name.as_str(), |(a, _)| a);
@@ -436,24 +444,14 @@ pub fn read_archive(archive: &Path) -> Result<(BTreeMap<String, Group>, Vec<Stri
             g.success_safe.push(r.success_safe);
             g.wall.push(r.wall_s);
             g.env_steps.push(r.env_steps);
-            if !run.join("metrics.csv").exists() {
-                uncurved.push(format!("{setting_name}/{run_name}"));
+            if !has_metrics {
+                without_metrics.push(format!("{setting_name}/{run_name}"));
             }
         }
+        if curved {
+            uncurved.extend(without_metrics);
+        }
     }
-    // A setting's curves are drawn once one of its runs has metrics; only there is a run
-    // without them missing.
-    let curved: Vec<String> = subdirs(archive)?
-        .iter()
-        .filter(|s| {
-            subdirs(s)
-                .unwrap_or_default()
-                .iter()
-                .any(|r| r.join("metrics.csv").exists())
-        })
-        .map(|s| s.file_name().unwrap().to_string_lossy().into_owned())
-        .collect();
-    uncurved.retain(|r| curved.iter().any(|s| r.starts_with(&format!("{s}/"))));
     Ok((groups, uncurved))
 }
 

@@ -130,7 +130,12 @@ fn ppo_step(
                 obs_dim,
                 &device,
             ));
-            let lp = log_prob(&ac, mean, matrix(&rows_of(&act, agents * 2), r, 2, &device));
+            let lp = log_prob(
+                &ac,
+                None,
+                mean,
+                matrix(&rows_of(&act, agents * 2), r, 2, &device),
+            );
             let (surr, _, _) = surrogate(
                 lp,
                 matrix(&rows_of(&old_lp, agents), r, 1, &device),
@@ -147,7 +152,7 @@ fn ppo_step(
                 0.2,
                 10.0,
             );
-            let loss = (surr.mean().neg() - entropy(&ac) * 0.005 + vl) * weight;
+            let loss = (surr.mean().neg() - entropy(&ac, None) * 0.005 + vl) * weight;
             let mut grads = loss.backward();
             (
                 GradientsParams::from_module(&mut grads, &ac),

@@ -1,5 +1,6 @@
 //! The training configuration: a TOML file with documented defaults, recorded in every run.
 
+use crate::nets::LOG_STD_MAX;
 use hcswarm_bundle::onnx::Activation;
 use hcswarm_core::Task;
 use hcswarm_sim::TaskConfig;
@@ -125,6 +126,9 @@ pub struct TrainConfig {
     pub activation: HiddenActivation,
     /// Initial log standard deviation of the action noise.
     pub log_std_init: f32,
+    /// Floor of the log standard deviation the policy samples with (none by default): keeps a
+    /// policy exploring while its task still changes under a curriculum.
+    pub log_std_min: Option<f32>,
     /// Updates between two checkpoints (the last update always writes one).
     pub checkpoint_every: usize,
     /// Deterministic evaluation episodes run after training and recorded in the bundle.
@@ -292,6 +296,7 @@ impl Default for TrainConfig {
             hidden: vec![64, 64],
             activation: HiddenActivation::Relu,
             log_std_init: -0.5,
+            log_std_min: None,
             checkpoint_every: 50,
             eval_episodes: 20,
             threads: 2,
@@ -400,6 +405,13 @@ impl TrainConfig {
             return bad(format!(
                 "log_std_init must be in [-5, 5], got {}",
                 self.log_std_init
+            ));
+        }
+        if let Some(floor) = self.log_std_min
+            && !(floor.is_finite() && (-5.0..LOG_STD_MAX).contains(&floor))
+        {
+            return bad(format!(
+                "log_std_min must be in [-5, {LOG_STD_MAX}), got {floor}"
             ));
         }
         if self.hidden.is_empty() || self.hidden.iter().any(|&h| h == 0 || h > 4096) {
@@ -573,6 +585,14 @@ mod tests {
         assert!(error("actor_lr = -1.0").contains("actor_lr"));
         assert!(error("clip = nan").contains("clip must be a positive number"));
         assert!(error("hidden = []").contains("hidden"));
+        assert!(error("log_std_min = 0.5").contains("log_std_min must be in [-5, 0)"));
+        assert!(error("log_std_min = -9.0").contains("log_std_min"));
+        let floored = TrainConfig::from_toml_str("log_std_min = -2.3").unwrap();
+        assert_eq!(floored.log_std_min, Some(-2.3));
+        assert_eq!(
+            TrainConfig::from_toml_str(&floored.to_toml()).unwrap(),
+            floored
+        );
         assert!(error("steps = 10").contains("at least one rollout"));
         let hcmarl = "algo = \"hcmarl\"\n[consensus]\n";
         assert!(error(&format!("{hcmarl}heads = 3")).contains("consensus.heads (3) must divide"));

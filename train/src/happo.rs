@@ -95,11 +95,16 @@ pub(crate) fn update(trainer: &mut Trainer, rng: &mut ChaCha8Rng, anneal: f64) -
                     let adv: Vec<f32> = idx.iter().map(|&i| advantages[i]).collect();
                     let factors: Vec<f32> = idx.iter().map(|&i| factor[i]).collect();
                     let mean = actor.act(matrix(&obs, m, r.obs_dim, d));
-                    let lp = log_prob(&actor, mean, matrix(&actions, m, ACTION_DIM, d));
+                    let lp = log_prob(
+                        &actor,
+                        c.log_std_min,
+                        mean,
+                        matrix(&actions, m, ACTION_DIM, d),
+                    );
                     let (surr, ratio, log_ratio) =
                         surrogate(lp, matrix(&old, m, 1, d), matrix(&adv, m, 1, d), c.clip);
                     let policy_loss = (surr * matrix(&factors, m, 1, d)).mean().neg();
-                    let entropy = entropy(&actor);
+                    let entropy = entropy(&actor, c.log_std_min);
                     let loss = policy_loss.clone() - entropy.clone() * c.entropy_coef;
                     let (kl, clipped) = kl_and_clip_fraction(ratio, log_ratio, c.clip);
                     let figures =
@@ -141,6 +146,7 @@ pub(crate) fn update(trainer: &mut Trainer, rng: &mut ChaCha8Rng, anneal: f64) -
         let mean = actor.act(matrix(&obs, total, r.obs_dim, d));
         let new = to_vec(log_prob(
             &actor,
+            c.log_std_min,
             mean,
             matrix(&actions, total, ACTION_DIM, d),
         ));

@@ -210,7 +210,12 @@ impl Minibatch {
             _ => (obs, states),
         };
         let mean = actor.act(actor_in);
-        let log_probs = log_prob(actor, mean, matrix(&self.actions, rows, ACTION_DIM, d));
+        let log_probs = log_prob(
+            actor,
+            c.log_std_min,
+            mean,
+            matrix(&self.actions, rows, ACTION_DIM, d),
+        );
         let (surrogate, ratio, log_ratio) = surrogate(
             log_probs,
             matrix(&self.log_probs, rows, 1, d),
@@ -218,7 +223,7 @@ impl Minibatch {
             c.clip,
         );
         let policy_loss = surrogate.mean().neg();
-        let entropy = entropy(actor);
+        let entropy = entropy(actor, c.log_std_min);
         let value_loss = value_loss(
             critic.value.forward(critic_in),
             matrix(&self.value_preds, m, 1, d),

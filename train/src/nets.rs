@@ -200,9 +200,13 @@ impl Actor {
     }
 
     /// The log standard deviation the policy samples with: the learned vector, capped at
-    /// [`LOG_STD_MAX`].
-    pub fn effective_log_std(&self) -> Tensor<1> {
-        self.log_std.val().clamp_max(LOG_STD_MAX)
+    /// [`LOG_STD_MAX`] and, where the config sets one, held at `floor` or above.
+    pub fn effective_log_std(&self, floor: Option<f32>) -> Tensor<1> {
+        let capped = self.log_std.val().clamp_max(LOG_STD_MAX);
+        match floor {
+            Some(floor) => capped.clamp_min(floor),
+            None => capped,
+        }
     }
 
     /// The deterministic action (the mean) of each row of `obs`.

@@ -10,17 +10,23 @@ use burn::tensor::{Device, Tensor, TensorData};
 /// 0.5 ln(2 pi), the Gaussian's normalising constant per dimension.
 pub const HALF_LN_2PI: f32 = 0.918_938_5;
 
-/// Log-probabilities `[rows, 1]` of `actions` under the actor's Gaussian with mean `mean`.
-pub fn log_prob(actor: &Actor, mean: Tensor<2>, actions: Tensor<2>) -> Tensor<2> {
+/// Log-probabilities `[rows, 1]` of `actions` under the actor's Gaussian with mean `mean`
+/// (`floor`: the config's `log_std_min`).
+pub fn log_prob(
+    actor: &Actor,
+    floor: Option<f32>,
+    mean: Tensor<2>,
+    actions: Tensor<2>,
+) -> Tensor<2> {
     let [_, dims] = mean.dims();
-    let log_std = actor.effective_log_std().unsqueeze::<2>();
+    let log_std = actor.effective_log_std(floor).unsqueeze::<2>();
     let z = (actions - mean) * log_std.clone().neg().exp();
     (z.powi_scalar(2) * -0.5 - log_std).sum_dim(1) - HALF_LN_2PI * dims as f32
 }
 
-/// Entropy of the actor's Gaussian (nats, one element).
-pub fn entropy(actor: &Actor) -> Tensor<1> {
-    (actor.effective_log_std() + 0.5 + HALF_LN_2PI).sum()
+/// Entropy of the actor's Gaussian (nats, one element; `floor`: the config's `log_std_min`).
+pub fn entropy(actor: &Actor, floor: Option<f32>) -> Tensor<1> {
+    (actor.effective_log_std(floor) + 0.5 + HALF_LN_2PI).sum()
 }
 
 /// The clipped surrogate `min(r A, clip(r) A)` per row, and the ratio `r`.
@@ -235,7 +241,7 @@ mod tests {
         };
         // Below the cap the entropy is the Gaussian's and pulls the log-std up.
         let inside = actor(-0.5);
-        let h = entropy(&inside);
+        let h = entropy(&inside, None);
         assert!((to_vec(h.clone())[0] - 2.0 * (-0.5 + 0.5 + HALF_LN_2PI)).abs() < 1e-6);
         let grads = h.backward();
         assert_eq!(
@@ -244,14 +250,41 @@ mod tests {
         );
         // Above it the policy samples with the capped deviation and the bonus gives nothing.
         let outside = actor(2.0);
-        assert_eq!(to_vec(outside.effective_log_std()), [LOG_STD_MAX; 2]);
-        let h = entropy(&outside);
+        assert_eq!(to_vec(outside.effective_log_std(None)), [LOG_STD_MAX; 2]);
+        let h = entropy(&outside, None);
         assert!((to_vec(h.clone())[0] - 2.0 * (LOG_STD_MAX + 0.5 + HALF_LN_2PI)).abs() < 1e-6);
         let grads = h.backward();
         let grad = outside.log_std.val().grad(&grads).map(to_vec);
         assert!(
             grad.as_ref().is_none_or(|g| g.iter().all(|&v| v == 0.0)),
             "gradient past the cap: {grad:?}"
+        );
+    }
+
+    #[test]
+    fn a_floor_holds_the_noise_however_sharp_the_policy_would_be() {
+        let device = Device::flex().autodiff();
+        let mut rng = init_rng(3);
+        let actor = Actor::new(3, &[4], Activation::Relu, -4.0, 0, &mut rng, &device);
+        let floor = Some(-2.0);
+        assert_eq!(to_vec(actor.effective_log_std(floor)), [-2.0; 2]);
+        assert_eq!(to_vec(actor.effective_log_std(None)), [-4.0; 2]);
+        // Sampling and the losses see the floor; nothing pulls the learned vector below it.
+        let mean = Tensor::<2>::zeros([1, 2], &device);
+        let actions = Tensor::<2>::from_data(TensorData::new(vec![0.1f32, -0.1], [1, 2]), &device);
+        let lp = log_prob(&actor, floor, mean, actions);
+        let expected =
+            -(2.0 * 0.5 * (0.1f32 / (-2.0f32).exp()).powi(2) - 2.0 * 2.0) - 2.0 * HALF_LN_2PI;
+        assert!(
+            (to_vec(lp.clone())[0] - expected).abs() < 1e-4,
+            "{:?}",
+            to_vec(lp.clone())
+        );
+        let grads = (lp.sum() + entropy(&actor, floor)).backward();
+        let grad = actor.log_std.val().grad(&grads).map(to_vec);
+        assert!(
+            grad.as_ref().is_none_or(|g| g.iter().all(|&v| v == 0.0)),
+            "gradient below the floor: {grad:?}"
         );
     }
 

@@ -512,7 +512,7 @@ impl Trainer {
         let stds: Vec<f64> = self
             .actors
             .iter()
-            .flat_map(|a| to_vec(a.effective_log_std().exp()))
+            .flat_map(|a| to_vec(a.effective_log_std(self.config.log_std_min).exp()))
             .map(f64::from)
             .collect();
         metrics.action_std = stds.iter().sum::<f64>() / stds.len() as f64;
@@ -525,7 +525,7 @@ impl Trainer {
         let stds: Vec<Vec<f32>> = nets
             .actors
             .iter()
-            .map(|a| to_vec(a.effective_log_std()))
+            .map(|a| to_vec(a.effective_log_std(self.config.log_std_min)))
             .collect();
         let (b, n, od, sd) = (
             self.env.batch_size(),

@@ -629,10 +629,31 @@ fn experiment_trains_what_is_missing_then_archives_and_tabulates() {
         "--no-train trains nothing"
     );
 
+    // A dry run says what each run would do and touches nothing.
+    let dry_run = |seeds: &str| {
+        let out = run_experiment(seeds, &["--dry-run"]);
+        assert_success(&out);
+        String::from_utf8_lossy(&out.stdout).into_owned()
+    };
+    let plan = dry_run("1,2,3");
+    for line in [
+        "rendezvous-2/mappo-s1        archived",
+        "rendezvous-2/mappo-s3        train 256 env-steps",
+        "1 run(s) to train or resume: 256 env-steps left",
+    ] {
+        assert!(plan.contains(line), "{line:?} in {plan}");
+    }
+    assert!(!runs.exists(), "a dry run trains nothing");
+
     // A run that cannot train is named and fails the command; the table is still rebuilt.
     let broken = runs.join("rendezvous-2/mappo-s3");
     std::fs::create_dir_all(&broken).unwrap();
     std::fs::write(broken.join("checkpoint.mpk"), b"not a checkpoint").unwrap();
+    assert!(
+        dry_run("3").contains("resume from its checkpoint (0 of 256 env-steps done)"),
+        "{}",
+        dry_run("3")
+    );
     let failing = run_experiment("3", &[]);
     assert!(!failing.status.success());
     assert!(

@@ -55,6 +55,10 @@ pub struct ExperimentArgs {
     /// Train nothing: only evaluate and archive finished runs, redraw and tabulate.
     #[arg(long)]
     pub no_train: bool,
+    /// Change nothing: say what each run would do (archived, to archive, to resume, to train)
+    /// and how many env-steps are left.
+    #[arg(long, conflicts_with = "no_train")]
+    pub dry_run: bool,
 }
 
 /// One setting of the comparison: a task, a team size and an env-step budget.
@@ -115,6 +119,10 @@ pub struct RunResult {
 }
 
 pub fn run(args: ExperimentArgs) -> Result<()> {
+    if args.dry_run {
+        println!("{}", plan(&args));
+        return Ok(());
+    }
     let mut failed = Vec::new();
     let mut archived = 0;
     if !args.no_train {
@@ -176,7 +184,8 @@ fn train_run(
     run: &str,
 ) -> Result<bool> {
     let dir = args.runs.join(run);
-    if args.archive.join(run).join("summary.json").exists() || dir.join("eval.json").exists() {
+    let state = run_state(args, run);
+    if matches!(state, RunState::Archived | RunState::Finished) {
         return Ok(false);
     }
     let task_file = args.configs.join(format!("{}.toml", setting.task));
@@ -190,9 +199,7 @@ fn train_run(
     config.agents = setting.agents;
     config.seed = seed;
     config.steps = setting.steps;
-    let resume = dir
-        .join(hcswarm_train::checkpoint::CHECKPOINT_FILE)
-        .exists();
+    let resume = matches!(state, RunState::Interrupted { .. });
     println!(
         "== {run}: {} {}",
         if resume { "resuming" } else { "training" },
@@ -215,6 +222,75 @@ fn train_run(
         s.success_rate * 100.0
     );
     Ok(true)
+}
+
+/// Where one run of the comparison stands.
+#[derive(Clone, Copy, Debug, PartialEq)]
+enum RunState {
+    /// Its summary is in the archive: it counts in the table.
+    Archived,
+    /// Trained and evaluated (`eval.json`), waiting to be archived.
+    Finished,
+    /// Stopped with a checkpoint; `env_steps` done at its last recorded update, if known.
+    Interrupted { env_steps: Option<u64> },
+    /// Not started.
+    Missing,
+}
+
+fn run_state(args: &ExperimentArgs, run: &str) -> RunState {
+    let dir = args.runs.join(run);
+    if args.archive.join(run).join("summary.json").exists() {
+        RunState::Archived
+    } else if dir.join("eval.json").exists() {
+        RunState::Finished
+    } else if dir
+        .join(hcswarm_train::checkpoint::CHECKPOINT_FILE)
+        .exists()
+    {
+        let env_steps = std::fs::read_to_string(dir.join("metrics.csv"))
+            .ok()
+            .and_then(|m| last_value(&m, "env_steps").ok())
+            .map(|v| v as u64);
+        RunState::Interrupted { env_steps }
+    } else {
+        RunState::Missing
+    }
+}
+
+/// What a call would do, one line per run, and the env-steps left to train; changes nothing.
+fn plan(args: &ExperimentArgs) -> String {
+    let mut lines = Vec::new();
+    let (mut to_train, mut left) = (0, 0u64);
+    for setting in &args.settings {
+        for &seed in &args.seeds {
+            for &algo in &args.algos {
+                let run = format!("{setting}/{}-s{seed}", algo.name());
+                let what = match run_state(args, &run) {
+                    RunState::Archived => "archived".to_owned(),
+                    RunState::Finished => "finished: evaluate and archive".to_owned(),
+                    RunState::Interrupted { env_steps } => {
+                        let done = env_steps.unwrap_or(0).min(setting.steps);
+                        to_train += 1;
+                        left += setting.steps - done;
+                        format!(
+                            "resume from its checkpoint ({done} of {} env-steps done)",
+                            setting.steps
+                        )
+                    }
+                    RunState::Missing => {
+                        to_train += 1;
+                        left += setting.steps;
+                        format!("train {} env-steps", setting.steps)
+                    }
+                };
+                lines.push(format!("{run:<28} {what}"));
+            }
+        }
+    }
+    lines.push(format!(
+        "{to_train} run(s) to train or resume: {left} env-steps left"
+    ));
+    lines.join("\n")
 }
 
 /// Where results.md, results.json and the curves go: the archive's parent.
@@ -309,26 +385,6 @@ fn evaluation(dir: &Path) -> Result<Vec<EvalReport>> {
 /// A run's row of figures from its `metrics.csv` (wall time and env-steps of the last update)
 /// and its evaluation (without and through the filter).
 pub fn run_result(metrics: &str, reports: &[EvalReport]) -> Result<RunResult> {
-    let mut lines = metrics.lines().filter(|l| !l.is_empty());
-    let header: Vec<&str> = lines
-        .next()
-        .context("metrics.csv is empty")?
-        .split(',')
-        .collect();
-    let last: Vec<&str> = lines
-        .next_back()
-        .context("metrics.csv has no update")?
-        .split(',')
-        .collect();
-    let column = |name: &str| -> Result<f64> {
-        let i = header
-            .iter()
-            .position(|h| *h == name)
-            .with_context(|| format!("metrics.csv has no {name} column"))?;
-        last.get(i)
-            .and_then(|v| v.parse::<f64>().ok())
-            .with_context(|| format!("metrics.csv: bad {name} in the last row"))
-    };
     let report = |safety: bool| {
         reports
             .iter()
@@ -337,13 +393,28 @@ pub fn run_result(metrics: &str, reports: &[EvalReport]) -> Result<RunResult> {
     };
     let (plain, safe) = (report(false)?, report(true)?);
     Ok(RunResult {
-        wall_s: column("wall_s")?,
-        env_steps: column("env_steps")? as u64,
+        wall_s: last_value(metrics, "wall_s")?,
+        env_steps: last_value(metrics, "env_steps")? as u64,
         steps: plain.stats.steps_mean,
         success: plain.stats.success_rate,
         steps_safe: safe.stats.steps_mean,
         success_safe: safe.stats.success_rate,
     })
+}
+
+/// Column `name` of the last update in `metrics.csv`.
+fn last_value(metrics: &str, name: &str) -> Result<f64> {
+    let mut lines = metrics.lines().filter(|l| !l.is_empty());
+    let header = lines.next().context("metrics.csv is empty")?;
+    let last = lines.next_back().context("metrics.csv has no update")?;
+    let i = header
+        .split(',')
+        .position(|h| h == name)
+        .with_context(|| format!("metrics.csv has no {name} column"))?;
+    last.split(',')
+        .nth(i)
+        .and_then(|v| v.parse::<f64>().ok())
+        .with_context(|| format!("metrics.csv: bad {name} in the last row"))
 }
 
 /// `metrics.csv` with at most about `rows` updates: every k-th row from the first, and the last.

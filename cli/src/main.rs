@@ -46,6 +46,12 @@ enum Command {
     Experiment(command::experiment::ExperimentArgs),
 }
 
+/// mimalloc instead of the system allocator: every PPO minibatch allocates and frees tensors of
+/// megabytes, which glibc's malloc hands back to the kernel and faults in again (18x the page
+/// faults); MAPPO trains about 1.14x faster end to end with mimalloc (docs/training.md, "Speed").
+#[global_allocator]
+static ALLOCATOR: mimalloc::MiMalloc = mimalloc::MiMalloc;
+
 fn main() -> ExitCode {
     let cli = Cli::parse();
     let filter = std::env::var("RUST_LOG").unwrap_or_else(|_| cli.log.clone());

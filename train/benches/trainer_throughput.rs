@@ -10,6 +10,10 @@ use hcswarm_core::Task;
 use hcswarm_train::config::Algorithm;
 use hcswarm_train::{TrainConfig, Trainer};
 
+/// The allocator the `hcswarm` binary trains with.
+#[global_allocator]
+static ALLOCATOR: mimalloc::MiMalloc = mimalloc::MiMalloc;
+
 fn list(name: &str, default: &str) -> Vec<String> {
     std::env::var(name)
         .unwrap_or(default.into())

@@ -15,6 +15,10 @@ use hcswarm_train::ppo::{
 };
 use std::time::Instant;
 
+/// The allocator the `hcswarm` binary trains with.
+#[global_allocator]
+static ALLOCATOR: mimalloc::MiMalloc = mimalloc::MiMalloc;
+
 fn time_ms(iters: usize, mut f: impl FnMut()) -> f64 {
     for _ in 0..3 {
         f();

@@ -645,6 +645,28 @@ fn experiment_trains_what_is_missing_then_archives_and_tabulates() {
     }
     assert!(!runs.exists(), "a dry run trains nothing");
 
+    // A run another process trains is left to it, in a dry run as in a real one.
+    let busy = runs.join("rendezvous-2/mappo-s3");
+    std::fs::create_dir_all(&busy).unwrap();
+    let lock = hcswarm_train::run::lock_run(&busy).unwrap();
+    let plan = dry_run("3");
+    assert!(
+        plan.contains("rendezvous-2/mappo-s3        another process is training it"),
+        "{plan}"
+    );
+    let skipped = run_experiment("3", &[]);
+    assert_success(&skipped);
+    assert!(
+        String::from_utf8_lossy(&skipped.stdout)
+            .contains("another process is training it; skipped")
+    );
+    assert!(
+        !busy.join("config.toml").exists(),
+        "its files are left alone"
+    );
+    drop(lock);
+    std::fs::remove_dir_all(&runs).unwrap();
+
     // A run that cannot train is named and fails the command; the table is still rebuilt.
     let broken = runs.join("rendezvous-2/mappo-s3");
     std::fs::create_dir_all(&broken).unwrap();

@@ -38,6 +38,8 @@ pub enum TrainError {
     Bundle(#[from] hcswarm_bundle::BundleError),
     #[error("checkpoint {path}: {message}")]
     Checkpoint { path: String, message: String },
+    #[error("{path}: another process is training this run (it holds {path}/train.lock)")]
+    Busy { path: String },
     #[error("{path}: {source}")]
     Io {
         path: String,

@@ -126,6 +126,9 @@ pub fn train(
     on_update: &mut dyn FnMut(&UpdateMetrics, &TrainConfig),
 ) -> Result<RunSummary, TrainError> {
     config.validate()?;
+    std::fs::create_dir_all(dir).map_err(|e| io_error(dir, e))?;
+    // Held until this function returns: a second process on the same run is refused.
+    let _lock = lock_run(dir)?;
     let ckpt_path = dir.join(CHECKPOINT_FILE);
     let mut trainer = if ckpt_path.exists() {
         if !resume {
@@ -143,7 +146,6 @@ pub fn train(
         let state = ckpt.into_state(&device)?;
         Trainer::from_parts(config.clone(), device, state)?
     } else {
-        std::fs::create_dir_all(dir).map_err(|e| io_error(dir, e))?;
         Trainer::new(config.clone(), device)?
     };
     let config_path = dir.join("config.toml");
@@ -194,6 +196,35 @@ pub fn train(
     drop(consensus_csv);
     let ckpt = Checkpoint::load(&ckpt_path)?;
     finish(&ckpt, dir)
+}
+
+/// The file a run locks while it trains, evaluates and exports (`DIR/train.lock`). The lock
+/// is the operating system's, so it goes with the process however that ends.
+pub const LOCK_FILE: &str = "train.lock";
+
+/// Locks run `dir` for this process, or fails with [`TrainError::Busy`] when another holds it.
+/// The lock lasts as long as the returned file is open.
+pub fn lock_run(dir: &Path) -> Result<std::fs::File, TrainError> {
+    let path = dir.join(LOCK_FILE);
+    let file = std::fs::OpenOptions::new()
+        .create(true)
+        .truncate(false)
+        .write(true)
+        .open(&path)
+        .map_err(|e| io_error(&path, e))?;
+    match file.try_lock() {
+        Ok(()) => Ok(file),
+        Err(std::fs::TryLockError::WouldBlock) => Err(TrainError::Busy {
+            path: dir.display().to_string(),
+        }),
+        Err(std::fs::TryLockError::Error(e)) => Err(io_error(&path, e)),
+    }
+}
+
+/// Whether another process is training run `dir` now (it holds the run's lock).
+pub fn is_training(dir: &Path) -> bool {
+    std::fs::File::open(dir.join(LOCK_FILE))
+        .is_ok_and(|f| matches!(f.try_lock(), Err(std::fs::TryLockError::WouldBlock)))
 }
 
 /// Opens a CSV for appending, or starts it with its header when `fresh`, when it is missing, or

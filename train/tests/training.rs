@@ -283,3 +283,30 @@ fn the_prey_curriculum_eases_the_task_and_hands_it_back_by_its_end() {
     let own = hcswarm_sim::TaskConfig::new(Task::PredatorPrey, 3).prey_speed_fraction;
     assert_eq!(task_config(&config).prey_speed_fraction, own);
 }
+
+#[test]
+fn a_run_another_process_trains_is_refused_and_left_alone() {
+    let dir = tempfile::tempdir().unwrap();
+    let run = dir.path().join("run");
+    std::fs::create_dir(&run).unwrap();
+    // Another trainer's lock: a separate open of the same file conflicts as another process's.
+    let held = hcswarm_train::run::lock_run(&run).unwrap();
+    assert!(hcswarm_train::run::is_training(&run));
+    let config = small(Task::Rendezvous, 8 * 16);
+    let err = train(config.clone(), &run, true, device(), &mut |_, _| {}).unwrap_err();
+    assert!(
+        err.to_string()
+            .contains("another process is training this run"),
+        "{err}"
+    );
+    assert!(!run.join(CHECKPOINT_FILE).exists() && !run.join("config.toml").exists());
+    // Its end (however it ends) releases the run.
+    drop(held);
+    assert!(!hcswarm_train::run::is_training(&run));
+    train(config, &run, true, device(), &mut |_, _| {}).unwrap();
+    assert!(run.join(CHECKPOINT_FILE).exists());
+    assert!(
+        !hcswarm_train::run::is_training(&run),
+        "released when the run returns"
+    );
+}

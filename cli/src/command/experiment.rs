@@ -185,8 +185,13 @@ fn train_run(
 ) -> Result<bool> {
     let dir = args.runs.join(run);
     let state = run_state(args, run);
-    if matches!(state, RunState::Archived | RunState::Finished) {
-        return Ok(false);
+    match state {
+        RunState::Archived | RunState::Finished => return Ok(false),
+        RunState::Busy => {
+            println!("== {run}: another process is training it; skipped");
+            return Ok(false);
+        }
+        RunState::Interrupted { .. } | RunState::Missing => {}
     }
     let task_file = args.configs.join(format!("{}.toml", setting.task));
     let mut config = if task_file.exists() {
@@ -211,7 +216,16 @@ fn train_run(
     );
     std::fs::create_dir_all(&dir).with_context(|| format!("creating {}", dir.display()))?;
     let mut on_update = progress_reporter(config.updates() as u64, Some(run.to_owned()));
-    let summary = hcswarm_train::run::train(config, &dir, resume, train_device(), &mut on_update)?;
+    let summary =
+        match hcswarm_train::run::train(config, &dir, resume, train_device(), &mut on_update) {
+            Ok(summary) => summary,
+            // Taken by another process since the check above.
+            Err(hcswarm_train::TrainError::Busy { .. }) => {
+                println!("== {run}: another process is training it; skipped");
+                return Ok(false);
+            }
+            Err(e) => return Err(e.into()),
+        };
     let s = &summary.evaluation.stats;
     println!(
         "   {run}: {} env-steps in {:.0} s; {} episodes: steps {:.1}, success {:.0} %",
@@ -235,12 +249,16 @@ enum RunState {
     Interrupted { env_steps: Option<u64> },
     /// Not started.
     Missing,
+    /// Another process is training it now (it holds the run's lock).
+    Busy,
 }
 
 fn run_state(args: &ExperimentArgs, run: &str) -> RunState {
     let dir = args.runs.join(run);
     if args.archive.join(run).join("summary.json").exists() {
         RunState::Archived
+    } else if hcswarm_train::run::is_training(&dir) {
+        RunState::Busy
     } else if dir.join("eval.json").exists() {
         RunState::Finished
     } else if dir
@@ -268,6 +286,7 @@ fn plan(args: &ExperimentArgs) -> String {
                 let what = match run_state(args, &run) {
                     RunState::Archived => "archived".to_owned(),
                     RunState::Finished => "finished: evaluate and archive".to_owned(),
+                    RunState::Busy => "another process is training it".to_owned(),
                     RunState::Interrupted { env_steps } => {
                         let done = env_steps.unwrap_or(0).min(setting.steps);
                         to_train += 1;
@@ -332,7 +351,8 @@ fn archive_finished(runs: &Path, archive: &Path) -> Result<usize> {
     let mut archived = 0;
     for setting in subdirs(runs)? {
         for dir in subdirs(&setting)? {
-            if !dir.join("eval.json").exists() {
+            // A run another process is still finishing (its bundle follows eval.json) waits.
+            if !dir.join("eval.json").exists() || hcswarm_train::run::is_training(&dir) {
                 continue;
             }
             let dst = archive.join(dir_name(&setting)).join(dir_name(&dir));

@@ -184,13 +184,14 @@ fn train_run(
     run: &str,
 ) -> Result<bool> {
     let dir = args.runs.join(run);
+    let busy = || {
+        println!("== {run}: another process is training it; skipped");
+        Ok(false)
+    };
     let state = run_state(args, run);
     match state {
         RunState::Archived | RunState::Finished => return Ok(false),
-        RunState::Busy => {
-            println!("== {run}: another process is training it; skipped");
-            return Ok(false);
-        }
+        RunState::Busy => return busy(),
         RunState::Interrupted { .. } | RunState::Missing => {}
     }
     let task_file = args.configs.join(format!("{}.toml", setting.task));
@@ -220,10 +221,7 @@ fn train_run(
         match hcswarm_train::run::train(config, &dir, resume, train_device(), &mut on_update) {
             Ok(summary) => summary,
             // Taken by another process since the check above.
-            Err(hcswarm_train::TrainError::Busy { .. }) => {
-                println!("== {run}: another process is training it; skipped");
-                return Ok(false);
-            }
+            Err(hcswarm_train::TrainError::Busy { .. }) => return busy(),
             Err(e) => return Err(e.into()),
         };
     let s = &summary.evaluation.stats;
@@ -239,14 +237,15 @@ fn train_run(
 }
 
 /// Where one run of the comparison stands.
-#[derive(Clone, Copy, Debug, PartialEq)]
+#[derive(Clone, Copy, Debug)]
 enum RunState {
     /// Its summary is in the archive: it counts in the table.
     Archived,
     /// Trained and evaluated (`eval.json`), waiting to be archived.
     Finished,
-    /// Stopped with a checkpoint; `env_steps` done at its last recorded update, if known.
-    Interrupted { env_steps: Option<u64> },
+    /// Stopped with a checkpoint; `env_steps` done at its last recorded update (0 when
+    /// `metrics.csv` does not say).
+    Interrupted { env_steps: u64 },
     /// Not started.
     Missing,
     /// Another process is training it now (it holds the run's lock).
@@ -268,7 +267,7 @@ fn run_state(args: &ExperimentArgs, run: &str) -> RunState {
         let env_steps = std::fs::read_to_string(dir.join("metrics.csv"))
             .ok()
             .and_then(|m| last_value(&m, "env_steps").ok())
-            .map(|v| v as u64);
+            .map_or(0, |v| v as u64);
         RunState::Interrupted { env_steps }
     } else {
         RunState::Missing
@@ -288,7 +287,7 @@ fn plan(args: &ExperimentArgs) -> String {
                     RunState::Finished => "finished: evaluate and archive".to_owned(),
                     RunState::Busy => "another process is training it".to_owned(),
                     RunState::Interrupted { env_steps } => {
-                        let done = env_steps.unwrap_or(0).min(setting.steps);
+                        let done = env_steps.min(setting.steps);
                         to_train += 1;
                         left += setting.steps - done;
                         format!(

@@ -617,6 +617,7 @@ mod tests {
         assert!(c.curriculum.is_on());
         assert!(c.entropy_coef < TrainConfig::default().entropy_coef);
         assert!(c.gamma > TrainConfig::default().gamma, "a longer horizon");
+        assert_eq!(c.log_std_min, Some(-2.3), "a floor on the action noise");
     }
 
     #[test]

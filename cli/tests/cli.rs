@@ -771,11 +771,10 @@ fn bundled_models_load_and_solve_their_task() {
         let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
         for way in v.as_array().unwrap() {
             let success = way["success_rate"].as_f64().unwrap();
-            // Predator-Prey's MAPPO bundle catches the prey in about 70 % of episodes, as the
-            // local baseline does, HC-MARL's in about 90 % (models/README.md); an untrained
-            // policy catches it in none.
+            // Predator-Prey's bundles catch the prey in about 90 % of episodes, the local
+            // baseline in two thirds (models/README.md); an untrained policy catches it in none.
             let floor = if way["task"] == "predator-prey" {
-                0.3
+                0.6
             } else {
                 0.8
             };

@@ -135,20 +135,15 @@ pub fn run(args: ExperimentArgs) -> Result<()> {
                 args.configs.display()
             );
         }
-        for setting in &args.settings {
-            for &seed in &args.seeds {
-                for &algo in &args.algos {
-                    let run = format!("{setting}/{}-s{seed}", algo.name());
-                    match train_run(&args, setting, algo, seed, &run) {
-                        // Archived and tabulated at once, so a finished run survives whatever
-                        // stops the ones after it.
-                        Ok(true) => archived += refresh(&args)?.0,
-                        Ok(false) => {}
-                        Err(e) => {
-                            eprintln!("{run}: failed: {e:#}");
-                            failed.push(run);
-                        }
-                    }
+        for (setting, seed, algo, run) in runs(&args) {
+            match train_run(&args, &setting, algo, seed, &run) {
+                // Archived and tabulated at once, so a finished run survives whatever stops
+                // the ones after it.
+                Ok(true) => archived += refresh(&args)?.0,
+                Ok(false) => {}
+                Err(e) => {
+                    eprintln!("{run}: failed: {e:#}");
+                    failed.push(run);
                 }
             }
         }
@@ -274,36 +269,44 @@ fn run_state(args: &ExperimentArgs, run: &str) -> RunState {
     }
 }
 
+/// The comparison's runs in training order (setting, seed, algorithm), each with its name
+/// `SETTING/ALGO-sSEED`.
+fn runs(args: &ExperimentArgs) -> impl Iterator<Item = (Setting, u64, Algorithm, String)> + '_ {
+    args.settings.iter().flat_map(move |&setting| {
+        args.seeds.iter().flat_map(move |&seed| {
+            args.algos.iter().map(move |&algo| {
+                let run = format!("{setting}/{}-s{seed}", algo.name());
+                (setting, seed, algo, run)
+            })
+        })
+    })
+}
+
 /// What a call would do, one line per run, and the env-steps left to train; changes nothing.
 fn plan(args: &ExperimentArgs) -> String {
     let mut lines = Vec::new();
     let (mut to_train, mut left) = (0, 0u64);
-    for setting in &args.settings {
-        for &seed in &args.seeds {
-            for &algo in &args.algos {
-                let run = format!("{setting}/{}-s{seed}", algo.name());
-                let what = match run_state(args, &run) {
-                    RunState::Archived => "archived".to_owned(),
-                    RunState::Finished => "finished: evaluate and archive".to_owned(),
-                    RunState::Busy => "another process is training it".to_owned(),
-                    RunState::Interrupted { env_steps } => {
-                        let done = env_steps.min(setting.steps);
-                        to_train += 1;
-                        left += setting.steps - done;
-                        format!(
-                            "resume from its checkpoint ({done} of {} env-steps done)",
-                            setting.steps
-                        )
-                    }
-                    RunState::Missing => {
-                        to_train += 1;
-                        left += setting.steps;
-                        format!("train {} env-steps", setting.steps)
-                    }
-                };
-                lines.push(format!("{run:<28} {what}"));
+    for (setting, _, _, run) in runs(args) {
+        let what = match run_state(args, &run) {
+            RunState::Archived => "archived".to_owned(),
+            RunState::Finished => "finished: evaluate and archive".to_owned(),
+            RunState::Busy => "another process is training it".to_owned(),
+            RunState::Interrupted { env_steps } => {
+                let done = env_steps.min(setting.steps);
+                to_train += 1;
+                left += setting.steps - done;
+                format!(
+                    "resume from its checkpoint ({done} of {} env-steps done)",
+                    setting.steps
+                )
             }
-        }
+            RunState::Missing => {
+                to_train += 1;
+                left += setting.steps;
+                format!("train {} env-steps", setting.steps)
+            }
+        };
+        lines.push(format!("{run:<28} {what}"));
     }
     lines.push(format!(
         "{to_train} run(s) to train or resume: {left} env-steps left"

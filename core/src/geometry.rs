@@ -28,6 +28,11 @@ pub fn unit_vector(theta: f32) -> Vec2 {
     Vec2::new(c, s)
 }
 
+/// How far a pose's rotation `(cos, sin)` may be from unit length (`|re^2 + im^2 - 1|`)
+/// and still count as a rotation: float32 round trips stay far below it, a corrupted or
+/// hand-built value does not.
+pub const ROTATION_TOLERANCE: f32 = 1e-3;
+
 /// Whether both components are finite.
 pub fn is_finite(v: &Vec2) -> bool {
     v.x.is_finite() && v.y.is_finite()
@@ -51,6 +56,9 @@ pub trait PoseExt {
     fn forward(&self) -> Vec2;
     /// Whether every component is finite.
     fn is_finite(&self) -> bool;
+    /// Whether it is a pose at all: every component finite and the rotation of unit length
+    /// within [`ROTATION_TOLERANCE`]. Nothing repairs a pose that is not: it is refused.
+    fn is_valid(&self) -> bool;
 }
 
 impl PoseExt for Pose2 {
@@ -70,6 +78,11 @@ impl PoseExt for Pose2 {
         is_finite(&self.translation.vector)
             && self.rotation.re.is_finite()
             && self.rotation.im.is_finite()
+    }
+
+    fn is_valid(&self) -> bool {
+        let (re, im) = (self.rotation.re, self.rotation.im);
+        self.is_finite() && (re * re + im * im - 1.0).abs() <= ROTATION_TOLERANCE
     }
 }
 
@@ -232,6 +245,17 @@ mod tests {
             (super::pose(0.0, 0.0, 4.0).heading() - (4.0 - std::f32::consts::TAU)).abs() < 1e-5
         );
         assert!(!Pose2::new(Vec2::new(f32::NAN, 0.0), 0.0).is_finite());
+        assert!(pose.is_valid());
+        let stretched = Isometry2::from_parts(
+            nalgebra::Translation2::new(0.0, 0.0),
+            UnitComplex::new_unchecked(nalgebra::Complex::new(1.01, 0.0)),
+        );
+        assert!(stretched.is_finite() && !stretched.is_valid());
+        let half_nan = Isometry2::from_parts(
+            nalgebra::Translation2::new(0.0, 0.0),
+            UnitComplex::new_unchecked(nalgebra::Complex::new(1.0, f32::NAN)),
+        );
+        assert!(!half_nan.is_valid());
     }
 
     #[test]

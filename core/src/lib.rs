@@ -28,8 +28,8 @@ pub mod task;
 pub mod velocity;
 
 pub use geometry::{
-    Isometry2, Obstacle, Point, Point2, Pose2, PoseExt, UnitComplex, Vec2, Vector2, centroid,
-    is_finite, pose, unit_vector,
+    Isometry2, Obstacle, Point, Point2, Pose2, PoseExt, ROTATION_TOLERANCE, UnitComplex, Vec2,
+    Vector2, centroid, is_finite, pose, unit_vector,
 };
 pub use history::ObservationHistory;
 pub use keys::{InvalidChunk, RobotTopic, SwarmKeys, check_chunk};

@@ -56,6 +56,7 @@ fn main() {
                     min: Point::new(-1.0, -1.0),
                     max: Point::new(0.12, 1.0),
                 }),
+                pose_age_margin_m: 0.0,
             };
             let start = Instant::now();
             let out = std::hint::black_box(filter.filter(std::hint::black_box(&input)));

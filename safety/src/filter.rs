@@ -48,8 +48,18 @@ pub struct SafetyConfig {
     /// How far right the sidestep turns the nominal. By default 90 degrees.
     pub sidestep_angle_rad: f32,
     /// Nominal commands slower than this fraction of `max_speed` never sidestep (a robot
-    /// settling at its goal is not stalled). By default 0.2.
+    /// settling at its goal is not stalled). By default 0.5.
     pub sidestep_min_speed_fraction: f32,
+    /// Hysteresis of the deadlock rule: after this many consecutive sidestepping ticks whose
+    /// mean progress along the nominal direction stayed below
+    /// [`SafetyConfig::sidestep_min_progress_fraction`] of the top speed, the robot stops
+    /// sidestepping and settles (a goal it cannot reach, as when a whole team is sent to
+    /// one point, would have it orbit for ever), until its nominal direction turns by more
+    /// than 45 degrees or nothing blocks it. 0 turns the hysteresis off. By default 50
+    /// (5 s at 10 Hz).
+    pub sidestep_patience_ticks: u32,
+    /// See [`SafetyConfig::sidestep_patience_ticks`]. By default 0.05.
+    pub sidestep_min_progress_fraction: f32,
 }
 
 impl Default for SafetyConfig {
@@ -68,6 +78,8 @@ impl Default for SafetyConfig {
             stall_fraction: 0.5,
             sidestep_angle_rad: std::f32::consts::FRAC_PI_2,
             sidestep_min_speed_fraction: 0.5,
+            sidestep_patience_ticks: 50,
+            sidestep_min_progress_fraction: 0.05,
         }
     }
 }
@@ -113,6 +125,10 @@ impl SafetyConfig {
                 "sidestep_min_speed_fraction",
                 self.sidestep_min_speed_fraction,
             ),
+            (
+                "sidestep_min_progress_fraction",
+                self.sidestep_min_progress_fraction,
+            ),
         ];
         for (name, v) in fractions {
             if !(0.0..=1.0).contains(&v) {
@@ -141,6 +157,11 @@ pub struct NeighbourState {
     pub velocity: Option<Vec2>,
     /// Whether it runs this filter too and so takes its share of each pairwise constraint.
     pub cooperative: bool,
+    /// How much farther than the pair safety distance to keep from it: how far the two may
+    /// have closed in since their poses were measured (the poses' ages at the top speed,
+    /// or a lost track's growing uncertainty). By default 0.
+    #[serde(default)]
+    pub extra_distance_m: f32,
 }
 
 impl NeighbourState {
@@ -150,6 +171,27 @@ impl NeighbourState {
             pose,
             velocity: None,
             cooperative: true,
+            extra_distance_m: 0.0,
+        }
+    }
+
+    /// A body that does not run this filter (a person, another team's robot, a robot whose
+    /// track is lost): this robot keeps the whole constraint, subtracting its velocity when
+    /// known.
+    pub fn non_cooperative(pose: Pose2, velocity: Option<Vec2>) -> Self {
+        Self {
+            pose,
+            velocity,
+            cooperative: false,
+            extra_distance_m: 0.0,
+        }
+    }
+
+    /// The same neighbour kept `extra_m` farther away.
+    pub fn with_extra_distance(self, extra_m: f32) -> Self {
+        Self {
+            extra_distance_m: extra_m,
+            ..self
         }
     }
 }
@@ -181,6 +223,10 @@ pub struct SafetyInput<'a> {
     pub neighbours: &'a [NeighbourState],
     pub obstacles: &'a [Obstacle],
     pub arena: Option<Arena>,
+    /// How far this robot may have moved since its own pose was measured (its age at the top
+    /// speed): added to every obstacle and wall distance. Neighbours carry the pair's in
+    /// [`NeighbourState::extra_distance_m`]. 0 for a pose measured this instant.
+    pub pose_age_margin_m: f32,
 }
 
 /// One constraint on the normalised velocity `z = u / max_speed`, with `a` of unit norm:
@@ -205,6 +251,7 @@ impl Row {
 /// place each tick, so steady-state calls allocate only the small output.
 pub struct SafetyFilter {
     config: SafetyConfig,
+    sidesteps: SidestepMemory,
     rows: Vec<Row>,
     solvers: HashMap<usize, DefaultSolver<f64>>,
     a_values: Vec<f64>,
@@ -222,6 +269,20 @@ const ESCAPE_WEIGHT: f64 = 1e4;
 /// Escape levels below this are solver noise: no motion increases the violated barriers.
 const MIN_ESCAPE_LEVEL: f64 = 1e-7;
 
+/// cos 45 degrees: a settled robot's nominal turning farther than that is a new command.
+const FRAC_1_SQRT_2: f64 = std::f64::consts::FRAC_1_SQRT_2;
+
+/// The deadlock rule's recent history, for its hysteresis.
+#[derive(Clone, Copy, Debug, Default)]
+struct SidestepMemory {
+    /// Consecutive sidestepping ticks in the current window, and their summed progress along
+    /// the nominal direction (normalised by the top speed).
+    ticks: u32,
+    progress: f64,
+    /// Set once a window made too little progress: the nominal direction it settled on.
+    settled_along: Option<[f64; 2]>,
+}
+
 /// The QP's answer before it becomes a [`SafetyOutput`].
 struct Solution {
     z: [f64; 2],
@@ -233,6 +294,7 @@ impl SafetyFilter {
     pub fn new(config: SafetyConfig) -> Self {
         Self {
             config,
+            sidesteps: SidestepMemory::default(),
             rows: Vec::new(),
             solvers: HashMap::new(),
             a_values: Vec::new(),
@@ -256,6 +318,26 @@ impl SafetyFilter {
             Err(reason) => brake(reason),
             Ok(()) => self.solve(input),
         };
+        if matches!(
+            out.status,
+            FilterStatus::Braking(BrakeReason::SolverFailed(_) | BrakeReason::BadSolution)
+        ) {
+            // A degenerate QP (a crowd packed inside each other's safety distances, rows
+            // nearly parallel): the same scene shifted by a tenth of a millimetre, far below
+            // the margin, is solved instead. Failing that, the robot holds.
+            out = hold();
+            for (dx, dy) in SHIFTS {
+                let mut shifted = *input;
+                shifted.pose.translation.vector += Vec2::new(dx, dy) * crate::DEGENERATE_SHIFT_M;
+                if self.build_rows(&shifted).is_ok() {
+                    let retry = self.solve(&shifted);
+                    if retry.status == FilterStatus::Solved {
+                        out = retry;
+                        break;
+                    }
+                }
+            }
+        }
         out.solve_time = started.elapsed();
         out
     }
@@ -264,7 +346,11 @@ impl SafetyFilter {
     fn build_rows(&mut self, input: &SafetyInput<'_>) -> Result<(), BrakeReason> {
         let c = &self.config;
         self.rows.clear();
-        if !input.pose.is_finite() || !is_finite(&input.nominal) {
+        let usable_extra = |m: f32| m.is_finite() && m >= 0.0;
+        if !input.pose.is_valid()
+            || !is_finite(&input.nominal)
+            || !usable_extra(input.pose_age_margin_m)
+        {
             return Err(BrakeReason::InvalidInput);
         }
         let p = self.projected_point(&input.pose);
@@ -296,12 +382,16 @@ impl SafetyFilter {
             // beta >= 1: satisfied everywhere inside the speed disc, left out.
         };
 
-        let ds = c.pair_safety_distance() as f64;
         for (j, n) in input.neighbours.iter().enumerate() {
             let id = ConstraintId::Neighbour(j);
-            if !n.pose.is_finite() || n.velocity.is_some_and(|v| !is_finite(&v)) {
+            if !n.pose.is_valid()
+                || n.velocity.is_some_and(|v| !is_finite(&v))
+                || !usable_extra(n.extra_distance_m)
+            {
                 return Err(BrakeReason::InvalidInput);
             }
+            let extra = n.extra_distance_m as f64;
+            let ds = c.pair_safety_distance() as f64 + extra;
             let share = if n.cooperative {
                 c.cooperative_share as f64
             } else {
@@ -322,7 +412,7 @@ impl SafetyFilter {
                 let f = input.pose.forward();
                 let along = f.dot(&dc);
                 if along.abs() > 1e-6 {
-                    let reach = c.body_safety_distance() as f64;
+                    let reach = c.body_safety_distance() as f64 + extra;
                     let rhs = share * gamma * (dc2 - reach * reach);
                     push(
                         &mut self.rows,
@@ -352,7 +442,7 @@ impl SafetyFilter {
             push(&mut self.rows, id, grad, rhs);
         }
 
-        let dobj = c.object_safety_distance() as f64;
+        let dobj = (c.object_safety_distance() + input.pose_age_margin_m) as f64;
         for (k, o) in input.obstacles.iter().enumerate() {
             let id = ConstraintId::Obstacle(k);
             if !obstacle_finite(o) {
@@ -414,6 +504,7 @@ impl SafetyFilter {
         let z_nom = [nominal.x as f64 / s, nominal.y as f64 / s];
         let violated = self.rows.iter().filter(|r| r.escape > 0.0).count();
         if violated == 0 && self.rows.iter().all(|r| r.slack(z_nom, 0.0) >= 0.0) {
+            self.sidesteps = SidestepMemory::default();
             return SafetyOutput {
                 velocity: nominal,
                 intervened: false,
@@ -423,6 +514,7 @@ impl SafetyFilter {
                 violated: 0,
                 escape_level: 1.0,
                 sidestep: false,
+                settled: false,
                 iterations: 0,
                 solve_time: Default::default(),
             };
@@ -438,11 +530,23 @@ impl SafetyFilter {
         let blocked_by_others = self.rows.iter().any(|r| {
             !matches!(r.id, ConstraintId::Wall(_)) && r.slack(best.z, best.escape_level) < 1e-3
         });
-        if c.stall_fraction > 0.0
+        let stalled = c.stall_fraction > 0.0
             && nominal_norm >= c.sidestep_min_speed_fraction as f64
             && progress < c.stall_fraction as f64 * nominal_norm
-            && blocked_by_others
-        {
+            && blocked_by_others;
+        let direction = [
+            z_nom[0] / nominal_norm.max(1e-12),
+            z_nom[1] / nominal_norm.max(1e-12),
+        ];
+        if !stalled {
+            self.sidesteps = SidestepMemory::default();
+        } else if let Some(settled) = self.sidesteps.settled_along {
+            // Settled: stay so while the nominal keeps its direction.
+            if settled[0] * direction[0] + settled[1] * direction[1] < FRAC_1_SQRT_2 {
+                self.sidesteps = SidestepMemory::default();
+            }
+        }
+        if stalled && self.sidesteps.settled_along.is_none() {
             // Symmetric scenes stall: every robot turning the same way breaks the tie.
             let turned = UnitComplex::new(-c.sidestep_angle_rad) * nominal;
             let z_turned = [turned.x as f64 / s, turned.y as f64 / s];
@@ -453,6 +557,18 @@ impl SafetyFilter {
                 {
                     best = alt;
                     sidestep = true;
+                }
+            }
+            if sidestep && c.sidestep_patience_ticks > 0 {
+                let m = &mut self.sidesteps;
+                m.ticks += 1;
+                m.progress += best.z[0] * direction[0] + best.z[1] * direction[1];
+                if m.ticks >= c.sidestep_patience_ticks {
+                    if m.progress / (m.ticks as f64) < c.sidestep_min_progress_fraction as f64 {
+                        m.settled_along = Some(direction);
+                    }
+                    m.ticks = 0;
+                    m.progress = 0.0;
                 }
             }
         }
@@ -481,6 +597,7 @@ impl SafetyFilter {
                 1.0
             },
             sidestep,
+            settled: self.sidesteps.settled_along.is_some(),
             iterations: best.iterations,
             solve_time: Default::default(),
         }
@@ -530,16 +647,29 @@ impl SafetyFilter {
             SolverStatus::Solved | SolverStatus::AlmostSolved => {}
             other => return Err(BrakeReason::SolverFailed(format!("{other:?}"))),
         }
-        let (z, t) = ([sol.x[0], sol.x[1]], sol.x[2].clamp(0.0, 1.0));
+        let (mut z, mut t) = ([sol.x[0], sol.x[1]], sol.x[2].clamp(0.0, 1.0));
         let iterations = sol.iterations;
-        if !(z[0].is_finite() && z[1].is_finite() && sol.x[2].is_finite())
-            || self
-                .rows
-                .iter()
-                .any(|r| r.slack(z, t) < -FEASIBILITY_TOLERANCE)
-            || z[0].hypot(z[1]) > 1.0 + FEASIBILITY_TOLERANCE
-        {
+        if !(z[0].is_finite() && z[1].is_finite() && sol.x[2].is_finite()) {
             return Err(BrakeReason::BadSolution);
+        }
+        let worst = |z: [f64; 2], t: f64, rows: &[Row]| {
+            rows.iter()
+                .map(|r| r.slack(z, t))
+                .fold(1.0 - z[0].hypot(z[1]), f64::min)
+        };
+        let violation = worst(z, t, &self.rows);
+        if violation < -FEASIBILITY_TOLERANCE {
+            // Degenerate scenes (crowds packed inside each other's safety distances) end on
+            // `AlmostSolved` answers a hair outside some constraint. The feasible set is
+            // convex and holds (0, 0), so the point is pulled back along the segment to it:
+            // the escape level first, then the speed, to the first point inside every row.
+            if violation < -REPAIR_LIMIT {
+                return Err(BrakeReason::BadSolution);
+            }
+            (z, t) = pull_inside(&self.rows, z, t);
+            if worst(z, t, &self.rows) < -FEASIBILITY_TOLERANCE {
+                return Err(BrakeReason::BadSolution);
+            }
         }
         Ok(Solution {
             z,
@@ -588,6 +718,44 @@ fn new_solver(
     DefaultSolver::new(&p, q, &a, b, &cones, settings).ok()
 }
 
+/// Largest violation of a normalised constraint (0.13 mm/s at the E-puck2's top speed) that
+/// is pulled back inside rather than refused.
+const REPAIR_LIMIT: f64 = 1e-3;
+
+/// The point of the segment from `(z, t)` to the always feasible `(0, 0)` that is closest to
+/// `(z, t)` and inside every row and the speed disc: the escape level is lowered until every
+/// escape row holds at `z`, then the velocity (with the level) is scaled until every
+/// barrier row holds and the speed bound too.
+fn pull_inside(rows: &[Row], z: [f64; 2], t: f64) -> ([f64; 2], f64) {
+    let along = |r: &Row| r.a[0] * z[0] + r.a[1] * z[1];
+    let mut t = t;
+    for r in rows.iter().filter(|r| r.escape > 0.0) {
+        if t * r.escape > along(r) {
+            t = (along(r) / r.escape).max(0.0);
+        }
+    }
+    let mut scale: f64 = 1.0 / z[0].hypot(z[1]).max(1.0);
+    for r in rows {
+        let rate = along(r) - t * r.escape;
+        if rate < 0.0 {
+            // slack(s) = s * rate + beta >= 0.
+            scale = scale.min(r.beta / -rate);
+        }
+    }
+    let scale = scale.clamp(0.0, 1.0) * (1.0 - 1e-9);
+    ([z[0] * scale, z[1] * scale], t * scale)
+}
+
+/// Directions of the shifted retries of a degenerate QP.
+const SHIFTS: [(f32, f32); 4] = [(1.0, 0.0), (0.0, 1.0), (-1.0, 0.0), (0.0, -1.0)];
+
+fn hold() -> SafetyOutput {
+    SafetyOutput {
+        status: FilterStatus::Holding,
+        ..brake(BrakeReason::BadSolution)
+    }
+}
+
 fn brake(reason: BrakeReason) -> SafetyOutput {
     SafetyOutput {
         velocity: Vec2::zeros(),
@@ -598,6 +766,7 @@ fn brake(reason: BrakeReason) -> SafetyOutput {
         violated: 0,
         escape_level: 0.0,
         sidestep: false,
+        settled: false,
         iterations: 0,
         solve_time: Default::default(),
     }

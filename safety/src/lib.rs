@@ -33,9 +33,13 @@
 //! # Invariants
 //!
 //! - [`SafetyFilter::filter`] never returns an unfiltered command: when the input is not
-//!   finite, no separating direction exists, or the solver fails or returns a non-finite or
-//!   constraint-violating answer, the output is a braking command (zero velocity) with the
-//!   reason in [`FilterStatus`].
+//!   finite, or no separating direction exists, the output is a braking command (zero
+//!   velocity) with the reason in [`FilterStatus`]; when the solver fails or returns a
+//!   non-finite or constraint-violating answer, the scene shifted by
+//!   [`DEGENERATE_SHIFT_M`] is solved instead, and failing that the robot holds
+//!   ([`FilterStatus::Holding`], zero velocity).
+//! - The deadlock rule keeps a little history (its hysteresis): the same sequence of
+//!   scenes gives the same answers.
 //! - While every barrier holds, every constraint admits `u = 0`, so scaling a safe velocity
 //!   down (as wheel saturation does) keeps it safe; with violated barriers, scaling down
 //!   keeps the escape's direction and only slows it.
@@ -55,6 +59,7 @@
 //!     neighbours: &[other],
 //!     obstacles: &[],
 //!     arena: None,
+//!     pose_age_margin_m: 0.0,
 //! });
 //! assert!(out.intervened && out.velocity.x < 0.12);
 //! ```
@@ -64,3 +69,7 @@ mod output;
 
 pub use filter::{Arena, NeighbourState, SafetyConfig, SafetyFilter, SafetyInput};
 pub use output::{BrakeReason, ConstraintId, FilterStatus, SafetyOutput, Wall};
+
+/// How far a degenerate scene is shifted for its retries (0.1 mm): far below the margin and
+/// any sensing error, enough to break an exact tie between constraints.
+pub const DEGENERATE_SHIFT_M: f32 = 1e-4;

@@ -52,6 +52,10 @@ pub enum FilterStatus {
     Solved,
     /// The filter commands a stop.
     Braking(BrakeReason),
+    /// The robot holds still on purpose: the QP was degenerate (a crowd packed closer than
+    /// the safety distance, constraints nearly parallel) and no shift of the scene by
+    /// [`crate::DEGENERATE_SHIFT_M`] made it solvable. Holding never closes a gap.
+    Holding,
 }
 
 /// The filter's answer.
@@ -74,6 +78,10 @@ pub struct SafetyOutput {
     pub escape_level: f32,
     /// Whether the deadlock rule turned the nominal right to get the robot moving.
     pub sidestep: bool,
+    /// Whether the deadlock rule gave up on this robot for now: its sidesteps made no
+    /// progress, so it settles where it is blocked instead of orbiting
+    /// ([`crate::SafetyConfig::sidestep_patience_ticks`]).
+    pub settled: bool,
     /// Interior-point iterations (0 when no QP was solved).
     pub iterations: u32,
     /// Time spent in the filter call.
@@ -84,6 +92,13 @@ impl SafetyOutput {
     /// Whether the output is a braking command.
     pub fn is_braking(&self) -> bool {
         matches!(self.status, FilterStatus::Braking(_))
+    }
+
+    /// Whether the robot is jammed: inside a safety distance with no admissible escape
+    /// (it holds still or slides along; it moves once a neighbour makes room), or holding
+    /// on a degenerate scene.
+    pub fn is_jammed(&self) -> bool {
+        self.status == FilterStatus::Holding || (self.violated > 0 && self.escape_level == 0.0)
     }
 
     /// Body-frame twist realising `velocity` for a robot at `pose`.

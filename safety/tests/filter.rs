@@ -19,6 +19,7 @@ fn base_input(neighbours: &[NeighbourState], nominal: Vec2) -> SafetyInput<'_> {
         neighbours,
         obstacles: &[],
         arena: Some(Arena::square(1.0)),
+        pose_age_margin_m: 0.0,
     }
 }
 
@@ -226,11 +227,10 @@ fn non_cooperative_neighbour_gets_the_whole_constraint() {
     let coop = [NeighbourState::cooperative(other_pose)];
     // Approaching at 0.12 m/s: the constraint on the relative velocity leaves us less room
     // than half of the barrier budget would.
-    let other = [NeighbourState {
-        pose: other_pose,
-        velocity: Some(Vec2::new(-0.12, 0.0)),
-        cooperative: false,
-    }];
+    let other = [NeighbourState::non_cooperative(
+        other_pose,
+        Some(Vec2::new(-0.12, 0.0)),
+    )];
     let nominal = Vec2::new(c.max_speed, 0.0);
     let a = filter(&base_input(&coop, nominal)).velocity;
     let b = filter(&base_input(&other, nominal)).velocity;
@@ -308,4 +308,70 @@ fn invalid_configs_are_refused_with_the_field() {
         ..SafetyConfig::default()
     };
     assert!(c.validate().unwrap_err().contains("barrier_gain"));
+}
+
+#[test]
+fn old_poses_widen_the_distance_kept() {
+    // A neighbour whose projected point is 0.2 m away (0.046 m beyond the pair distance),
+    // facing away: clear with fresh poses; with 0.06 m of pose-age margin it is inside the
+    // widened distance, and the filter backs this robot out even with no nominal motion.
+    let c = SafetyConfig::default();
+    let q = pose(0.2, 0.0, 0.0);
+    assert!((projected(&q) - projected(&pose(0.0, 0.0, 0.0))).norm() - 0.2 < 1e-6);
+    let fresh = [NeighbourState::cooperative(q)];
+    let old = [NeighbourState::cooperative(q).with_extra_distance(0.06)];
+    let still = filter(&base_input(&fresh, Vec2::zeros()));
+    assert_eq!(still.status, FilterStatus::Nominal);
+    let widened = filter(&base_input(&old, Vec2::zeros()));
+    assert_eq!(widened.status, FilterStatus::Solved);
+    assert_eq!(widened.violated, 1);
+    assert!(widened.velocity.x < -1e-3, "{widened:?}");
+
+    // Own pose age widens every wall distance: 0.1 m from the east wall is clear fresh, and
+    // too close with 0.05 m of margin.
+    let near_wall = SafetyInput {
+        pose: pose(0.9 - c.projection_distance_m, 0.0, 0.0),
+        ..base_input(&[], Vec2::zeros())
+    };
+    assert_eq!(filter(&near_wall).status, FilterStatus::Nominal);
+    let aged = filter(&SafetyInput {
+        pose_age_margin_m: 0.05,
+        ..near_wall
+    });
+    assert!(aged.velocity.x < -1e-3, "{aged:?}");
+}
+
+#[test]
+fn unusable_margins_and_non_unit_rotations_brake() {
+    let stretched_at = |x: f32| {
+        let mut p = pose(x, 0.0, 0.0);
+        p.rotation = UnitComplex::from_cos_sin_unchecked(1.1, 0.0);
+        p
+    };
+    let stretched = stretched_at(0.0);
+    let bad_neighbours = [
+        [NeighbourState::cooperative(pose(0.5, 0.0, 0.0)).with_extra_distance(f32::NAN)],
+        [NeighbourState::cooperative(pose(0.5, 0.0, 0.0)).with_extra_distance(-0.01)],
+        [NeighbourState::cooperative(stretched_at(0.5))],
+    ];
+    for n in &bad_neighbours {
+        let out = filter(&base_input(n, Vec2::new(0.1, 0.0)));
+        assert_eq!(out.status, FilterStatus::Braking(BrakeReason::InvalidInput));
+    }
+    let own = SafetyInput {
+        pose: stretched,
+        ..base_input(&[], Vec2::new(0.1, 0.0))
+    };
+    assert_eq!(
+        filter(&own).status,
+        FilterStatus::Braking(BrakeReason::InvalidInput)
+    );
+    let margin = SafetyInput {
+        pose_age_margin_m: f32::INFINITY,
+        ..base_input(&[], Vec2::new(0.1, 0.0))
+    };
+    assert_eq!(
+        filter(&margin).status,
+        FilterStatus::Braking(BrakeReason::InvalidInput)
+    );
 }

@@ -101,6 +101,7 @@ impl TeamFilter {
                 neighbours: &self.neighbours,
                 obstacles,
                 arena: Some(arena),
+                pose_age_margin_m: 0.0,
             });
             self.counts.ticks += 1;
             self.counts.interventions += out.intervened as u64;

@@ -29,6 +29,14 @@ pub struct SceneOutcome {
     pub contacts: u32,
     /// Filter calls that braked.
     pub brakes: u32,
+    /// Filter calls that held on a degenerate scene ([`hcswarm_safety::FilterStatus::Holding`]).
+    pub holds: u32,
+    /// Robot-ticks jammed (inside a safety distance with no escape, or holding).
+    pub jammed: u32,
+    /// Robot-ticks on which the deadlock rule had settled the robot.
+    pub settled: u32,
+    /// Per control step, the distance all projected points moved together, m.
+    pub travel_per_step: Vec<f32>,
     /// Filter calls that sidestepped.
     pub sidesteps: u32,
     /// Longest run of consecutive ticks on which a robot inside a safety distance got a
@@ -145,9 +153,13 @@ pub fn go_to_goal(
                     neighbours: &neighbours,
                     obstacles: &[],
                     arena: Some(arena),
+                    pose_age_margin_m: 0.0,
                 };
                 let filtered = filters[i].filter(&input);
                 out.brakes += filtered.is_braking() as u32;
+                out.holds += (filtered.status == hcswarm_safety::FilterStatus::Holding) as u32;
+                out.jammed += filtered.is_jammed() as u32;
+                out.settled += filtered.settled as u32;
                 out.sidesteps += filtered.sidestep as u32;
                 let cons = crate::reference::barriers(safety, &input);
                 let escapes = cons
@@ -168,6 +180,14 @@ pub fn go_to_goal(
             wheels.push(calibration.action_to_wheels([body.x, body.y], l));
         }
         out.contacts += world.step(&wheels, CONTROL_PERIOD_S, 4).robot_robot;
+        out.travel_per_step.push(
+            world
+                .robots
+                .iter()
+                .zip(&projected)
+                .map(|(r, p)| (r.position() + r.pose.forward() * l - p).norm())
+                .sum(),
+        );
     }
     out
 }

@@ -113,3 +113,56 @@ fn ring_swap_of_ten_delivers_every_robot() {
 fn ring_swap_of_twenty_delivers_every_robot() {
     ring_swaps_deliver(20, 0.7, 400);
 }
+
+/// Mean speed of the team's projected points over the last `steps` control steps of a
+/// scene, as a fraction of the top speed.
+fn late_speed_fraction(out: &hcswarm_tests::scenes::SceneOutcome, n: usize, steps: usize) -> f32 {
+    let tail = &out.travel_per_step[out.travel_per_step.len() - steps..];
+    let top =
+        hcswarm_core::Calibration::E_PUCK2.top_speed() * hcswarm_tests::scenes::CONTROL_PERIOD_S;
+    tail.iter().sum::<f32>() / (steps * n) as f32 / top
+}
+
+#[test]
+fn a_packed_crowd_sent_to_one_point_never_brakes_on_the_solver_and_settles() {
+    // 40 robots packed closer than the safety distance, all told to drive to the centre at
+    // full speed: every tick is solved, escaped or held on purpose (no solver failure
+    // braking), nobody touches, and the deadlock rule settles robots that cannot progress
+    // instead of having them orbit the unreachable point for ever.
+    let safety = SafetyConfig::default();
+    let n = 40;
+    let centre = |_: usize, _: &[RobotBody]| Point::origin();
+    let (mut ticks, mut holds, mut jammed) = (0, 0, 0);
+    for seed in 0..2 {
+        let starts = adversarial_starts(n, seed, 0.6);
+        let out = go_to_goal(&safety, &starts, &centre, 300, true, 0.6);
+        let orbiting = go_to_goal(
+            &SafetyConfig {
+                sidestep_patience_ticks: 0,
+                ..SafetyConfig::default()
+            },
+            &starts,
+            &centre,
+            300,
+            true,
+            0.6,
+        );
+        let settled = late_speed_fraction(&out, n, 50);
+        let without = late_speed_fraction(&orbiting, n, 50);
+        println!(
+            "seed {seed}: {} holds, {} jammed, {} settled robot-ticks, late speed {settled:.3} (without the hysteresis {without:.3})",
+            out.holds, out.jammed, out.settled
+        );
+        assert_eq!(out.contacts, 0, "seed {seed}");
+        assert_eq!(out.brakes, 0, "seed {seed}: braked");
+        assert!(out.settled > 0, "seed {seed}: nobody settled");
+        assert!(
+            settled < 0.5 * without,
+            "seed {seed}: the team still circles ({settled:.3} of the top speed, {without:.3} without the hysteresis)"
+        );
+        ticks += 300 * n as u32;
+        holds += out.holds;
+        jammed += out.jammed;
+    }
+    println!("{holds} holds and {jammed} jammed of {ticks} robot-ticks");
+}

@@ -93,6 +93,7 @@ impl Scene {
             neighbours: &self.neighbours,
             obstacles: &self.obstacles,
             arena: Some(Arena::square(1.0)),
+            pose_age_margin_m: 0.0,
         }
     }
 }

@@ -14,10 +14,11 @@ pub mod mocap;
 pub mod sim_adapter;
 pub mod sim_node;
 
+pub use mocap::{FreshnessRules, PoseCounts};
 pub use sim_adapter::SimAdapter;
 pub use sim_node::{SimNode, SimNodeConfig, SimNodeReport, StepMode};
 
-use hcswarm_core::{Percept, WheelSpeeds};
+use hcswarm_core::{Percept, Pose2, Vec2, WheelSpeeds};
 use std::time::Duration;
 
 /// What a robot sensed for one control tick.
@@ -31,6 +32,37 @@ pub struct Sensed {
     pub seq: u64,
     /// When it was sensed, nanoseconds since the Unix epoch.
     pub stamp_ns: u64,
+    /// How old the percept's own pose is by this host's clock (zero where the world waits
+    /// for the robot, as the lock-step simulator does).
+    pub pose_age: Duration,
+    /// Every body the safety filter must keep clear of, when the adapter tracks more than
+    /// the percept's neighbours (motion capture: lost tracks and bodies that are no
+    /// teammate). `None`: the percept's neighbours, as fresh teammates.
+    pub bodies: Option<Vec<SensedBody>>,
+}
+
+/// A body near the robot, as its adapter tracks it.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct SensedBody {
+    pub pose: Pose2,
+    /// Its centre's world velocity, from pose differences.
+    pub velocity: Vec2,
+    /// How old its pose is by this host's clock.
+    pub age: Duration,
+    pub kind: BodyKind,
+}
+
+/// What a tracked body is to the robot.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum BodyKind {
+    /// A teammate tracked within the pose timeout: it runs the same filter.
+    Teammate,
+    /// A body whose pose is older than the pose timeout: it may be anywhere its top speed
+    /// took it, and may not be filtering.
+    Lost,
+    /// A body tracked within the pose timeout that maps to no robot of the team (a person,
+    /// another team's robot, a cart).
+    Stranger,
 }
 
 /// Why an adapter could not sense or actuate.

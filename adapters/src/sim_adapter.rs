@@ -84,6 +84,7 @@ impl RobotAdapter for SimAdapter {
             episode: msg.episode,
             seq: msg.seq,
             stamp_ns: msg.stamp_ns,
+            ..Sensed::default()
         }))
     }
 

@@ -31,7 +31,7 @@ pub mod metrics;
 pub use latency::{Latencies, Stage};
 pub use metrics::RuntimeMetrics;
 
-use hcswarm_adapters::{RobotAdapter, Sensed};
+use hcswarm_adapters::{BodyKind, RobotAdapter, Sensed};
 use hcswarm_core::{
     ActionMsg, NeighbourPercept, OBSERVATION_LAYOUT_VERSION, ObservationMsg, Obstacle, RobotMode,
     RobotTopic, StatusMsg, SwarmKeys, WIRE_VERSION, WheelSpeeds, WireError, WireMessage,
@@ -73,6 +73,11 @@ pub struct RuntimeConfig {
     /// default none.
     #[serde(default)]
     pub metrics_addr: Option<SocketAddr>,
+    /// A lost track (a body whose pose is older than the adapter's pose timeout) is kept
+    /// clear of with a margin that grows at the top speed for this long, then holds: the
+    /// region stays to be avoided until the body is tracked again. By default 2 s.
+    #[serde(default = "default_lost_track_limit")]
+    pub lost_track_limit: Duration,
     pub zenoh: ZenohEndpoints,
 }
 
@@ -89,10 +94,15 @@ impl RuntimeConfig {
             status_period: Duration::from_secs(1),
             policy_timeout: Duration::from_secs(30),
             metrics_addr: None,
+            lost_track_limit: default_lost_track_limit(),
             task,
             zenoh,
         }
     }
+}
+
+fn default_lost_track_limit() -> Duration {
+    Duration::from_secs(2)
 }
 
 /// Why the runtime could not start or go on.
@@ -122,6 +132,11 @@ pub struct RuntimeReport {
     pub late_actions: u64,
     /// Messages dropped as malformed or of another wire version (actions and percepts).
     pub dropped: u64,
+    /// Percepts refused whole (a NaN, infinite or non-unit-rotation component): the robot
+    /// stopped that tick.
+    pub refused_percepts: u64,
+    /// Actions refused whole (a NaN or infinite component): the robot stopped that tick.
+    pub refused_actions: u64,
 }
 
 /// A robot's runtime, connected to its swarm.
@@ -161,9 +176,11 @@ impl Runtime {
         };
         let zenoh = |e: zenoh::Error| RuntimeError::Zenoh(e.to_string());
         let session = open_session(&config.zenoh).map_err(zenoh)?;
+        // Never wait on a slow peer: a congested observation is dropped and the tick stops
+        // the robot by its deadline, as a lost one would.
         let observations = session
             .declare_publisher(key(RobotTopic::Obs)?)
-            .congestion_control(zenoh::qos::CongestionControl::Block)
+            .congestion_control(zenoh::qos::CongestionControl::Drop)
             .express(true)
             .wait()
             .map_err(zenoh)?;
@@ -332,6 +349,15 @@ impl Runtime {
         self.report.ticks += 1;
         self.metrics.ticks.inc();
         self.record(Stage::Sense, now_ns().saturating_sub(sensed.stamp_ns));
+        if let Some(part) = sensed.percept.invalid_part() {
+            // Refused whole: nothing of it reaches the policy or the filter.
+            robot.stop();
+            self.report.refused_percepts += 1;
+            self.metrics.refused_percepts.inc();
+            self.report.stopped_ticks += 1;
+            self.metrics.stopped_ticks.inc();
+            return Some(format!("refused percept: {part} is not a valid number"));
+        }
         let task = &self.config.task;
         encode_observation(task.task, &task.encoder(), &sensed.percept, obs)
             .expect("buffer sized from the layout");
@@ -354,6 +380,15 @@ impl Runtime {
             self.await_action(sensed, published + self.config.action_deadline)
         } else {
             None
+        };
+        let action = match action {
+            Some(a) if !a.action.iter().all(|v| v.is_finite()) => {
+                self.report.refused_actions += 1;
+                self.metrics.refused_actions.inc();
+                cause = Some("refused action: not a finite number".to_owned());
+                None
+            }
+            other => other,
         };
         let wheels = match action {
             Some(action) => {
@@ -411,29 +446,55 @@ impl Runtime {
         let p = &sensed.percept;
         let c = &self.config.task;
         let top_speed = c.calibration.top_speed();
-        let clamp = |a: f32| {
-            if a.is_finite() {
-                a.clamp(-1.0, 1.0)
-            } else {
-                0.0
-            }
-        };
-        let body = hcswarm_core::Vec2::new(clamp(action[0]), clamp(action[1])) * top_speed;
-        let neighbours: Vec<NeighbourState> = p
-            .neighbours
-            .iter()
-            .map(|n: &NeighbourPercept| NeighbourState::cooperative(n.pose))
-            .collect();
+        // Finite by now (refused otherwise); the action box is [-1, 1] per component.
+        let body = hcswarm_core::Vec2::new(action[0].clamp(-1.0, 1.0), action[1].clamp(-1.0, 1.0))
+            * top_speed;
+        let neighbours = self.keep_clear_of(sensed);
         let out = self.filter.filter(&SafetyInput {
             pose: p.pose,
             nominal: p.pose.transform_vector(&body),
             neighbours: &neighbours,
             obstacles: &self.obstacles,
             arena: Some(Arena::square(c.arena_half_extent_m)),
+            pose_age_margin_m: self.config.safety.max_speed * sensed.pose_age.as_secs_f32(),
         });
         self.report.interventions += out.intervened as u64;
         self.metrics.interventions.inc_by(out.intervened as u64);
         out.wheels(&p.pose, c.projection_distance_m, &c.calibration)
+    }
+
+    /// The bodies the filter keeps clear of. Every pose is as old as the adapter says, and
+    /// each body may have moved at the top speed since: the pair's distance widens by
+    /// `max_speed * (own age + its age)`. Fresh teammates share the constraint; a lost track
+    /// (its age capped at `lost_track_limit`) and a stranger leave it all to this robot.
+    fn keep_clear_of(&self, sensed: &Sensed) -> Vec<NeighbourState> {
+        let v = self.config.safety.max_speed;
+        let own = sensed.pose_age.as_secs_f32();
+        let limit = self.config.lost_track_limit.as_secs_f32();
+        match &sensed.bodies {
+            None => sensed
+                .percept
+                .neighbours
+                .iter()
+                .map(|n: &NeighbourPercept| {
+                    NeighbourState::cooperative(n.pose).with_extra_distance(v * own)
+                })
+                .collect(),
+            Some(bodies) => bodies
+                .iter()
+                .map(|b| {
+                    let age = b.age.as_secs_f32().min(limit);
+                    let state = match b.kind {
+                        BodyKind::Teammate => NeighbourState::cooperative(b.pose),
+                        BodyKind::Stranger => {
+                            NeighbourState::non_cooperative(b.pose, Some(b.velocity))
+                        }
+                        BodyKind::Lost => NeighbourState::non_cooperative(b.pose, None),
+                    };
+                    state.with_extra_distance(v * (own + age))
+                })
+                .collect(),
+        }
     }
 
     fn publish_status(&self, reason: &Option<String>, adapter_dropped: u64) {

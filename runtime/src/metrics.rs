@@ -25,6 +25,8 @@ pub struct RuntimeMetrics {
     pub interventions: Counter,
     pub late_actions: Counter,
     pub dropped: Counter,
+    pub refused_percepts: Counter,
+    pub refused_actions: Counter,
     /// 1 while the robot is held stopped, 0 while it drives.
     pub stopped: Gauge,
 }
@@ -83,6 +85,16 @@ impl RuntimeMetrics {
             "dropped",
             "Messages dropped as malformed or of another wire version",
         );
+        let refused_percepts = counter(
+            &mut registry,
+            "refused_percepts",
+            "Percepts refused whole for a NaN, infinite or non-unit-rotation component",
+        );
+        let refused_actions = counter(
+            &mut registry,
+            "refused_actions",
+            "Actions refused whole for a NaN or infinite component",
+        );
         let stopped = Gauge::default();
         registry.register(
             "stopped",
@@ -98,6 +110,8 @@ impl RuntimeMetrics {
             interventions,
             late_actions,
             dropped,
+            refused_percepts,
+            refused_actions,
             stopped,
         }
     }

@@ -275,6 +275,7 @@ impl RobotAdapter for ClockAdapter {
             episode: 0,
             seq: self.seq,
             stamp_ns: now_ns(),
+            ..Sensed::default()
         }))
     }
 

@@ -1,10 +1,13 @@
 //! Emulated E-puck2s in closed loop: the emulator speaks the firmware's Wi-Fi protocol over
 //! the simulator's dynamics and publishes motion-capture poses; each robot's runtime drives
 //! its robot through the E-puck2 adapter (TCP) with its percept assembled from the pose
-//! topic, the policy server serves the bundled Rendezvous model. Real time, 10 Hz.
+//! topic, the policy server serves the bundled Rendezvous model. Real time, 10 Hz. Faults:
+//! a Wi-Fi cut; a lost track and a capture topic full of forged, broken and stale poses.
 
+use hcswarm_adapters::PoseCounts;
+use hcswarm_adapters::SimNodeReport;
 use hcswarm_adapters::epuck::{EmulatorConfig, EpuckAdapter, EpuckConfig, EpuckEmulator};
-use hcswarm_core::{SimStateMsg, Task, WireMessage};
+use hcswarm_core::{PoseMsg, SimStateMsg, Task, WIRE_VERSION, WheelSpeeds, WireMessage, pose};
 use hcswarm_policy_server::{PolicyServer, ServerConfig};
 use hcswarm_runtime::{Runtime, RuntimeConfig, RuntimeReport};
 use hcswarm_sim::TaskConfig;
@@ -17,8 +20,16 @@ use zenoh::Wait;
 
 const SWARM: &str = "epuck";
 
-#[test]
-fn emulated_epucks_rendezvous_through_wifi_and_motion_capture_and_survive_a_wifi_drop() {
+/// What one robot's thread returns: its report, the link's connection count, and what
+/// became of the poses its adapter saw.
+type RobotRun = (RuntimeReport, u64, PoseCounts);
+
+/// Three emulated E-pucks on Rendezvous with the bundled model, each with its runtime and
+/// adapter; `during` runs once the world ticks (with the emulator, a hub session to publish
+/// on, the newest simulator step and a flag set when the episode is over).
+fn run_emulated(
+    during: impl FnOnce(&EpuckEmulator, &zenoh::Session, &AtomicU32, Arc<AtomicBool>),
+) -> (SimNodeReport, Vec<RobotRun>) {
     let port = free_loopback_port().unwrap();
     let hub_endpoint = format!("tcp/127.0.0.1:{port}");
     let hub = open_session(&ZenohEndpoints::new(
@@ -69,36 +80,126 @@ fn emulated_epucks_rendezvous_through_wifi_and_motion_capture_and_survive_a_wifi
             let config = RuntimeConfig::new(SWARM, &robot, task.clone(), peer());
             let epuck = EpuckConfig::new(&addr.to_string());
             let stop = stop.clone();
-            std::thread::spawn(move || -> (RuntimeReport, u64) {
+            std::thread::spawn(move || -> RobotRun {
                 let mut runtime = Runtime::connect(config).unwrap();
                 let task = runtime.config().task.clone();
                 let mut adapter =
                     EpuckAdapter::new(runtime.session(), SWARM, &robot, &task, &epuck).unwrap();
                 let report = runtime.run(&mut adapter, &stop).unwrap();
-                (report, adapter.link().connections())
+                (report, adapter.link().connections(), adapter.pose_counts())
             })
         })
         .collect();
 
-    // Wi-Fi lost for half a second two ticks in: every robot stops, reconnects and carries on.
     let deadline = Instant::now() + Duration::from_secs(60);
     while step.load(Ordering::Relaxed) < 2 {
         assert!(Instant::now() < deadline, "the emulator never ticked");
         std::thread::sleep(Duration::from_millis(5));
     }
-    emulator.cut_links(Duration::from_millis(500));
+    let over = Arc::new(AtomicBool::new(false));
+    during(&emulator, &hub, &step, over.clone());
     let report = emulator.join().unwrap();
+    over.store(true, Ordering::Relaxed);
     stop.store(true, Ordering::Relaxed);
-    let robots: Vec<(RuntimeReport, u64)> =
-        runtimes.into_iter().map(|r| r.join().unwrap()).collect();
+    let robots = runtimes.into_iter().map(|r| r.join().unwrap()).collect();
     tokio.block_on(server.shutdown());
+    (report, robots)
+}
 
+#[test]
+fn emulated_epucks_rendezvous_through_wifi_and_motion_capture_and_survive_a_wifi_drop() {
+    // Wi-Fi lost for half a second two ticks in: every robot stops, reconnects and carries on.
+    let (report, robots) = run_emulated(|emulator, _, _, _| {
+        emulator.cut_links(Duration::from_millis(500));
+    });
     let episode = &report.episodes[0];
     assert!(episode.success, "{episode:?}");
     assert_eq!(episode.collisions, 0, "{episode:?}");
-    for (r, connections) in &robots {
+    for (r, connections, _) in &robots {
         assert!(*connections >= 2, "reconnected after the outage: {r:?}");
         assert!(r.sense_failures >= 2, "the outage held the robot: {r:?}");
         assert!(r.ticks > r.stopped_ticks, "{r:?}");
     }
+}
+
+#[test]
+fn robots_never_drive_on_forged_broken_or_stale_poses() {
+    // The whole episode long, a rogue peer floods robot-0's pose key with poses at a false
+    // place stamped an hour ahead, poses with one NaN component, poses whose rotation is not
+    // unit length, and real-looking poses stamped 10 s ago; and the capture system loses
+    // robot-1 for a second. Robot-1 must be stopped while it has no fix; robot-0 must keep
+    // driving on its real poses; the team must still gather without a collision.
+    let hidden = Duration::from_millis(1000);
+    let mut driving_while_lost: Vec<WheelSpeeds> = Vec::new();
+    let mut samples = 0;
+    let (report, robots) = run_emulated(|emulator, hub, _, over| {
+        let hub = hub.clone();
+        let key = hcswarm_core::SwarmKeys::new(SWARM)
+            .unwrap()
+            .mocap_pose("robot-0")
+            .unwrap();
+        std::thread::spawn(move || {
+            let mut k = 0u64;
+            while !over.load(Ordering::Relaxed) {
+                let now = hcswarm_transport::now_ns();
+                let mut p = pose(1.2, 1.2, 0.0);
+                let stamp_ns = match k % 4 {
+                    0 => now + 3_600_000_000_000,
+                    1 => {
+                        p.translation.vector.y = f32::NAN;
+                        now
+                    }
+                    2 => {
+                        p.rotation = hcswarm_core::UnitComplex::from_cos_sin_unchecked(0.9, 0.9);
+                        now
+                    }
+                    _ => now - 10_000_000_000,
+                };
+                let msg = PoseMsg {
+                    wire: WIRE_VERSION,
+                    body: "robot-0".into(),
+                    stamp_ns,
+                    pose: p,
+                };
+                let _ = hub.put(&key, msg.to_bytes()).wait();
+                k += 1;
+                std::thread::sleep(Duration::from_millis(5));
+            }
+        });
+        emulator.hide_poses(1, hidden);
+        let lost = Instant::now();
+        // The pose timeout (3 periods), one tick to see it, one to send the stop.
+        std::thread::sleep(Duration::from_millis(500));
+        while lost.elapsed() < hidden {
+            let w = emulator.wheels(1);
+            samples += 1;
+            if w != WheelSpeeds::STOP {
+                driving_while_lost.push(w);
+            }
+            std::thread::sleep(Duration::from_millis(10));
+        }
+    });
+    assert!(samples > 20, "{samples} samples");
+    assert!(
+        driving_while_lost.is_empty(),
+        "robot-1 drove without a fix: {driving_while_lost:?}"
+    );
+    let episode = &report.episodes[0];
+    assert!(episode.success, "{episode:?}");
+    assert_eq!(episode.collisions, 0, "{episode:?}");
+    let (r0, _, poses0) = &robots[0];
+    assert!(
+        poses0.future > 10 && poses0.invalid > 20 && poses0.backwards + poses0.late > 10,
+        "robot-0's board refused the forged poses: {poses0:?}"
+    );
+    assert_eq!(poses0.reanchored, 0, "{poses0:?}");
+    assert!(
+        r0.ticks > r0.stopped_ticks + 5,
+        "robot-0 kept driving: {r0:?}"
+    );
+    let (r1, _, _) = &robots[1];
+    assert!(
+        r1.sense_failures >= 5,
+        "robot-1 was held without a fix: {r1:?}"
+    );
 }

@@ -3,12 +3,14 @@
 
 use super::link::{EpuckLink, LinkConfig};
 use super::protocol::Command;
-use crate::mocap::{BodyMap, PREY_BODY, PoseBoard};
-use crate::{AdapterError, RobotAdapter, Sensed};
+use crate::mocap::{BodyMap, FreshnessRules, PREY_BODY, PoseBoard, PoseCounts};
+use crate::sim_node::default_robot_ids;
+use crate::{AdapterError, BodyKind, RobotAdapter, Sensed, SensedBody};
 use hcswarm_core::{Percept, TargetPercept, WheelSpeeds};
 use hcswarm_sim::{Scene, TaskConfig, Tracked};
 use hcswarm_transport::now_ns;
 use serde::{Deserialize, Serialize};
+use std::collections::HashSet;
 use std::time::{Duration, Instant};
 
 /// How one E-puck2 is reached and seen.
@@ -24,9 +26,18 @@ pub struct EpuckConfig {
     /// Navigation's target region, as marked in the arena.
     #[serde(default)]
     pub target: Option<TargetPercept>,
-    /// A pose older than this is no fix: the robot stops. Default 3 control periods.
+    /// A pose older than this (by this host's clock) is no fix: the robot stops, and a
+    /// neighbour's track counts as lost. Default 3 control periods.
     #[serde(default)]
     pub pose_timeout: Option<Duration>,
+    /// How far a pose's stamp may run ahead of its body's stream before it is refused as
+    /// future-stamped. Default 20 ms.
+    #[serde(default)]
+    pub future_tolerance: Option<Duration>,
+    /// The team's robot ids: any other tracked body but the prey is a stranger, kept clear
+    /// of in full. Default `robot-0` .. `robot-{N-1}` for the task's team of N.
+    #[serde(default)]
+    pub team: Option<Vec<String>>,
 }
 
 impl EpuckConfig {
@@ -36,6 +47,8 @@ impl EpuckConfig {
             bodies: BodyMap::default(),
             target: None,
             pose_timeout: None,
+            future_tolerance: None,
+            team: None,
         }
     }
 }
@@ -48,6 +61,7 @@ pub struct EpuckAdapter {
     scene: Scene,
     period: Duration,
     pose_timeout: Duration,
+    team: HashSet<String>,
     next_tick: Instant,
     seq: u64,
     others: Vec<Tracked>,
@@ -63,13 +77,20 @@ impl EpuckAdapter {
         config: &EpuckConfig,
     ) -> Result<Self, AdapterError> {
         let period = Duration::from_secs_f32(task.control_period_s);
-        let pose_timeout = config.pose_timeout.unwrap_or(period * 3);
-        let board = PoseBoard::new(
-            session,
-            swarm,
-            config.bodies.clone(),
-            pose_timeout.as_secs_f64(),
-        )?;
+        let mut rules = FreshnessRules::for_period(period);
+        rules.pose_timeout = config.pose_timeout.unwrap_or(rules.pose_timeout);
+        rules.future_tolerance = config.future_tolerance.unwrap_or(rules.future_tolerance);
+        let team: HashSet<String> = match &config.team {
+            Some(ids) => ids.iter().cloned().collect(),
+            None => default_robot_ids(task.n_agents).into_iter().collect(),
+        };
+        if !team.contains(robot) {
+            return Err(AdapterError::Config(format!(
+                "{robot} is not in the team {team:?}"
+            )));
+        }
+        let pose_timeout = rules.pose_timeout;
+        let board = PoseBoard::new(session, swarm, config.bodies.clone(), rules)?;
         Ok(Self {
             robot: robot.to_owned(),
             link: EpuckLink::start(LinkConfig::new(&config.address)),
@@ -77,6 +98,7 @@ impl EpuckAdapter {
             scene: Scene::for_task(task, config.target),
             period,
             pose_timeout,
+            team,
             next_tick: Instant::now(),
             seq: 0,
             others: Vec::new(),
@@ -86,6 +108,11 @@ impl EpuckAdapter {
     /// The link, for its counters.
     pub fn link(&self) -> &EpuckLink {
         &self.link
+    }
+
+    /// What became of the pose messages so far.
+    pub fn pose_counts(&self) -> PoseCounts {
+        self.board.counts()
     }
 }
 
@@ -104,15 +131,34 @@ impl RobotAdapter for EpuckAdapter {
         if let Some(reason) = self.link.down() {
             return Err(AdapterError::LinkLost(reason));
         }
-        let stamp_ns = now_ns();
-        let since = stamp_ns.saturating_sub(self.pose_timeout.as_nanos() as u64);
-        let mut tracks = self.board.fresh(since);
-        let Some(me) = tracks.remove(&self.robot) else {
+        let mut tracks = self.board.tracks();
+        let timeout = self.pose_timeout;
+        let Some(me) = tracks.remove(&self.robot).filter(|t| t.age <= timeout) else {
             return Ok(None);
         };
-        let prey = tracks.remove(PREY_BODY).map(|t| t.tracked);
+        let prey = tracks
+            .remove(PREY_BODY)
+            .filter(|t| t.age <= timeout)
+            .map(|t| t.tracked);
+        // The policy sees fresh teammates, as in training; the filter sees every body.
         self.others.clear();
-        self.others.extend(tracks.values().map(|t| t.tracked));
+        let mut bodies = Vec::with_capacity(tracks.len());
+        for (id, t) in &tracks {
+            let kind = if t.age > timeout {
+                BodyKind::Lost
+            } else if self.team.contains(id) {
+                self.others.push(t.tracked);
+                BodyKind::Teammate
+            } else {
+                BodyKind::Stranger
+            };
+            bodies.push(SensedBody {
+                pose: t.tracked.pose,
+                velocity: t.tracked.motion.velocity,
+                age: t.age,
+                kind,
+            });
+        }
         let mut percept = Percept::default();
         self.scene
             .percept_into(&me.tracked, &self.others, prey.as_ref(), &mut percept);
@@ -124,7 +170,10 @@ impl RobotAdapter for EpuckAdapter {
             percept,
             episode: 0,
             seq: self.seq,
-            stamp_ns: me.stamp_ns,
+            // When the pose was measured, on this host's clock.
+            stamp_ns: now_ns().saturating_sub(me.age.as_nanos() as u64),
+            pose_age: me.age,
+            bodies: Some(bodies),
         }))
     }
 

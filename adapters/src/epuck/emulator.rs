@@ -89,8 +89,19 @@ struct Shared {
     robots: Vec<Mutex<Firmware>>,
     /// Until then every connection is closed as soon as it is accepted.
     refuse_until: Mutex<Option<Instant>>,
+    /// Per robot: until then its poses are not published (a body the capture system lost).
+    hidden_until: Mutex<Vec<Option<Instant>>>,
     bad_bytes: AtomicU64,
     stop: AtomicBool,
+}
+
+/// Stops a running emulator's world after its current tick.
+pub struct EmulatorStopper(Arc<Shared>);
+
+impl EmulatorStopper {
+    pub fn stop(&self) {
+        self.0.stop.store(true, Ordering::Relaxed);
+    }
 }
 
 /// A running emulator.
@@ -118,6 +129,7 @@ impl EpuckEmulator {
             bad_bytes: AtomicU64::new(0),
             stop: AtomicBool::new(false),
             refuse_until: Mutex::new(None),
+            hidden_until: Mutex::new(vec![None; n]),
         });
         let mut addresses = Vec::with_capacity(n);
         let mut threads = Vec::with_capacity(n);
@@ -168,6 +180,23 @@ impl EpuckEmulator {
         self.drop_links();
     }
 
+    /// Stops publishing robot `robot`'s poses for `outage`, as a capture system that lost
+    /// the body would; the robot itself drives on as commanded.
+    pub fn hide_poses(&self, robot: usize, outage: Duration) {
+        self.shared.hidden_until.lock().expect("emulator lock")[robot] =
+            Some(Instant::now() + outage);
+    }
+
+    /// The wheel speeds robot `robot`'s firmware applies now.
+    pub fn wheels(&self, robot: usize) -> WheelSpeeds {
+        let fw = self.shared.robots[robot].lock().expect("firmware lock");
+        if fw.client.is_some() {
+            fw.wheels
+        } else {
+            WheelSpeeds::STOP
+        }
+    }
+
     /// Bytes received that started no command.
     pub fn bad_bytes(&self) -> u64 {
         self.shared.bad_bytes.load(Ordering::Relaxed)
@@ -188,6 +217,11 @@ impl EpuckEmulator {
     /// Asks the world to stop after its current tick.
     pub fn stop(&self) {
         self.shared.stop.store(true, Ordering::Relaxed);
+    }
+
+    /// A handle that stops the world from another thread (a signal handler).
+    pub fn stopper(&self) -> EmulatorStopper {
+        EmulatorStopper(self.shared.clone())
     }
 
     fn shutdown(&mut self) {
@@ -340,10 +374,16 @@ fn run_world(config: &EmulatorConfig, shared: &Shared) -> Result<SimNodeReport, 
 
     let publish_poses = |env: &Env| -> Result<(), AdapterError> {
         let stamp_ns = now_ns();
-        for (key, (id, robot)) in pose_keys
+        let now = Instant::now();
+        let hidden = shared.hidden_until.lock().expect("emulator lock").clone();
+        for (i, (key, (id, robot))) in pose_keys
             .iter()
             .zip(config.robots.iter().zip(&env.world().robots))
+            .enumerate()
         {
+            if hidden[i].is_some_and(|until| now < until) {
+                continue;
+            }
             let msg = PoseMsg {
                 wire: WIRE_VERSION,
                 body: id.clone(),

@@ -197,9 +197,15 @@ pub struct UnknownPacket(pub u8);
 
 /// Splits the robot's byte stream into packets, whatever the TCP segments: feed it what the
 /// socket returns, split or coalesced, and take the packets that are complete.
+///
+/// Packets are taken from a read offset; consumed bytes are shifted out only when they are
+/// at least half the buffer, so a stream of many small packets costs linear time, not
+/// quadratic.
 #[derive(Clone, Debug, Default)]
 pub struct PacketReader {
     buffer: Vec<u8>,
+    /// Bytes of `buffer` already taken.
+    start: usize,
 }
 
 impl PacketReader {
@@ -209,13 +215,18 @@ impl PacketReader {
 
     /// Appends bytes read from the socket.
     pub fn feed(&mut self, bytes: &[u8]) {
+        if self.start > 0 && self.start * 2 >= self.buffer.len() {
+            self.buffer.drain(..self.start);
+            self.start = 0;
+        }
         self.buffer.extend_from_slice(bytes);
     }
 
     /// The next complete packet, if one is buffered. An unknown id is an error: the stream
     /// is out of step and the caller should drop the connection (the byte is consumed).
     pub fn next_packet(&mut self) -> Result<Option<RobotPacket>, UnknownPacket> {
-        let Some(&id) = self.buffer.first() else {
+        let rest = &self.buffer[self.start..];
+        let Some(&id) = rest.first() else {
             return Ok(None);
         };
         let body = match id {
@@ -223,30 +234,30 @@ impl PacketReader {
             IMAGE_ID => IMAGE_SIZE,
             EMPTY_ID => 0,
             other => {
-                self.buffer.remove(0);
+                self.start += 1;
                 return Err(UnknownPacket(other));
             }
         };
-        if self.buffer.len() < 1 + body {
+        if rest.len() < 1 + body {
             return Ok(None);
         }
         let packet = match id {
             SENSORS_ID => {
-                let block: &[u8; SENSORS_SIZE] = self.buffer[1..1 + SENSORS_SIZE]
+                let block: &[u8; SENSORS_SIZE] = rest[1..1 + SENSORS_SIZE]
                     .try_into()
                     .expect("length checked");
                 RobotPacket::Sensors(SensorPacket::decode(block))
             }
-            IMAGE_ID => RobotPacket::Image(self.buffer[1..1 + IMAGE_SIZE].to_vec()),
+            IMAGE_ID => RobotPacket::Image(rest[1..1 + IMAGE_SIZE].to_vec()),
             _ => RobotPacket::Empty,
         };
-        self.buffer.drain(..1 + body);
+        self.start += 1 + body;
         Ok(Some(packet))
     }
 
     /// Bytes buffered but not yet a whole packet.
     pub fn pending(&self) -> usize {
-        self.buffer.len()
+        self.buffer.len() - self.start
     }
 }
 
@@ -355,6 +366,34 @@ mod tests {
             }
             assert_eq!(reader.pending(), 0);
         }
+    }
+
+    #[test]
+    fn a_long_run_of_small_packets_is_read_whole_and_leaves_nothing_behind() {
+        // Two million acknowledgements in uneven chunks: every one is read, the buffer never
+        // holds more than the unread part plus one chunk.
+        let mut reader = PacketReader::new();
+        let mut read = 0usize;
+        let mut fed = 0usize;
+        for chunk in [1usize, 4096, 65_536, 3].iter().cycle().take(120) {
+            reader.feed(&vec![EMPTY_ID; *chunk]);
+            fed += chunk;
+            // Take all but one of them: the reader keeps an unread tail between feeds.
+            while reader.pending() > 1 {
+                assert_eq!(reader.next_packet(), Ok(Some(RobotPacket::Empty)));
+                read += 1;
+            }
+            assert!(
+                reader.buffer.len() <= 2 * (65_536 + 1),
+                "{}",
+                reader.buffer.len()
+            );
+        }
+        while reader.next_packet() == Ok(Some(RobotPacket::Empty)) {
+            read += 1;
+        }
+        assert_eq!(read, fed);
+        assert_eq!(reader.pending(), 0);
     }
 
     #[test]

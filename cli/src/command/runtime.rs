@@ -9,8 +9,6 @@ use hcswarm_core::{Point, TargetPercept, Task};
 use hcswarm_runtime::{Runtime, RuntimeConfig};
 use hcswarm_sim::TaskConfig;
 use std::path::PathBuf;
-use std::sync::Arc;
-use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::Duration;
 
 /// Which robot the runtime drives.
@@ -46,6 +44,10 @@ pub struct RuntimeArgs {
     /// `BODY=ROBOT` (repeatable; `ROBOT` may be `prey`).
     #[arg(long = "body", value_parser = parse_body)]
     pub bodies: Vec<(String, String)>,
+    /// E-puck2: the team's robot ids, comma-separated; any other tracked body (but the prey)
+    /// is a stranger the filter keeps clear of in full [default: robot-0 .. robot-{N-1}].
+    #[arg(long, value_delimiter = ',')]
+    pub team: Option<Vec<String>>,
     /// E-puck2, Navigation: the target region, `X,Y,RADIUS` in metres, arena frame.
     #[arg(long, value_parser = parse_target)]
     pub target: Option<TargetPercept>,
@@ -89,9 +91,7 @@ pub fn run(args: RuntimeArgs) -> Result<()> {
         }
         config.action_deadline = Duration::from_millis(ms);
     }
-    let stop = Arc::new(AtomicBool::new(false));
-    let flag = stop.clone();
-    ctrlc_stop(flag);
+    let stop = super::stop_on_signals();
     let mut runtime = Runtime::connect(config).context("connecting the runtime")?;
     let mut robot: Box<dyn RobotAdapter> = match args.adapter {
         AdapterKind::Sim => Box::new(
@@ -102,6 +102,7 @@ pub fn run(args: RuntimeArgs) -> Result<()> {
             let mut epuck = EpuckConfig::new(&args.epuck_address);
             epuck.bodies = BodyMap(args.bodies.iter().cloned().collect());
             epuck.target = args.target;
+            epuck.team = args.team.clone();
             if args.task == Task::Navigation && epuck.target.is_none() {
                 bail!("--adapter epuck on navigation needs --target X,Y,RADIUS");
             }
@@ -150,18 +151,4 @@ fn parse_target(s: &str) -> Result<TargetPercept, String> {
         }),
         _ => Err(format!("expected X,Y,RADIUS with RADIUS > 0, got {s:?}")),
     }
-}
-
-/// Sets `stop` on Ctrl-C, so the loop stops the wheels before the process ends.
-fn ctrlc_stop(stop: Arc<AtomicBool>) {
-    std::thread::spawn(move || {
-        let rt = tokio::runtime::Builder::new_current_thread()
-            .enable_all()
-            .build()
-            .expect("a signal runtime");
-        rt.block_on(async {
-            let _ = tokio::signal::ctrl_c().await;
-        });
-        stop.store(true, Ordering::Relaxed);
-    });
 }

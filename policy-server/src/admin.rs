@@ -21,13 +21,25 @@ pub const OPENAPI: &str = include_str!("../openapi.json");
 /// Most files an upload may carry.
 const MAX_UPLOAD_FILES: usize = 32;
 
+/// Uploads received at once; more wait their turn (each holds up to the upload limit in
+/// memory while it streams).
+pub const MAX_CONCURRENT_UPLOADS: usize = 2;
+
+/// Longest an upload may take to arrive; a slower one is refused (408) and nothing of it
+/// is kept.
+pub const UPLOAD_TIMEOUT: std::time::Duration = std::time::Duration::from_secs(60);
+
 /// Everything the handlers share.
 pub struct AdminState {
     pub service: Arc<ServiceShared>,
     pub repository: Repository,
     pub token: String,
-    /// Serialises admin operations.
+    /// Serialises admin operations that change the repository or the active bundle. An
+    /// upload takes it only once its files arrived: a slow upload never holds up an
+    /// activation or a rollback.
     pub lock: tokio::sync::Mutex<()>,
+    /// Bounds the uploads streaming at once ([`MAX_CONCURRENT_UPLOADS`]).
+    pub uploads: tokio::sync::Semaphore,
     pub max_upload_bytes: usize,
 }
 
@@ -161,7 +173,32 @@ async fn health_live() -> Json<serde_json::Value> {
     Json(json!({ "live": true }))
 }
 
+/// How long a caught panic of the inference worker keeps the server not ready.
+const FAULT_HOLD: std::time::Duration = std::time::Duration::from_secs(10);
+
 async fn health_ready(State(state): State<Arc<AdminState>>) -> Response {
+    let fault = state
+        .service
+        .fault
+        .lock()
+        .unwrap_or_else(std::sync::PoisonError::into_inner)
+        .clone()
+        .filter(|(at, _)| at.elapsed() < FAULT_HOLD);
+    if let Some((at, what)) = fault {
+        return (
+            StatusCode::SERVICE_UNAVAILABLE,
+            Json(json!({
+                "ready": false,
+                "error": format!(
+                    "the inference worker panicked {:.1} s ago ({what}); it carries on, ready again {} s after the last panic",
+                    at.elapsed().as_secs_f32(),
+                    FAULT_HOLD.as_secs()
+                ),
+                "worker_panics": state.service.metrics.worker_panics.get(),
+            })),
+        )
+            .into_response();
+    }
     match active_info(&state.service) {
         Some(active) => Json(json!({ "ready": true, "active": active })).into_response(),
         None => (
@@ -217,7 +254,7 @@ async fn model_upload(
         state.service.metrics.refusals.inc();
         return Err(e);
     }
-    let _guard = state.lock.try_lock().map_err(|_| busy())?;
+    let _permit = state.uploads.acquire().await.map_err(|_| busy())?;
     let result = upload(&state, &name, &version, query.activate, multipart).await;
     if result.is_err() {
         state.service.metrics.refusals.inc();
@@ -244,6 +281,31 @@ async fn upload(
     })?;
     let staging = state.repository.staging_dir()?;
     let cleanup = StagingGuard(staging.clone());
+    tokio::time::timeout(UPLOAD_TIMEOUT, receive(state, &mut multipart, &staging))
+        .await
+        .map_err(|_| {
+            ApiError::new(
+                StatusCode::REQUEST_TIMEOUT,
+                format!(
+                    "the upload did not arrive within {} s",
+                    UPLOAD_TIMEOUT.as_secs()
+                ),
+            )
+        })??;
+    // Only now, with every file on disk, the repository and the active bundle are touched.
+    let _guard = state.lock.lock().await;
+    if state.repository.contains(&id) {
+        return Err(RepositoryError::Exists(id).into());
+    }
+    install(state, &id, staging, cleanup, activate_after).await
+}
+
+/// Streams an upload's files into `staging`.
+async fn receive(
+    state: &Arc<AdminState>,
+    multipart: &mut Multipart,
+    staging: &std::path::Path,
+) -> ApiResult<()> {
     let mut count = 0;
     loop {
         let field = match multipart.next_field().await {
@@ -273,6 +335,18 @@ async fn upload(
             )
         })?;
     }
+    Ok(())
+}
+
+/// Validates a received upload and moves it into the repository (the caller holds the
+/// admin lock), then activates it when asked.
+async fn install(
+    state: &Arc<AdminState>,
+    id: &BundleId,
+    staging: std::path::PathBuf,
+    cleanup: StagingGuard,
+    activate_after: bool,
+) -> ApiResult<(StatusCode, Json<serde_json::Value>)> {
     if !staging.join("manifest.json").is_file() {
         return Err(ApiError::new(
             StatusCode::BAD_REQUEST,
@@ -301,12 +375,12 @@ async fn upload(
             let _ = std::fs::remove_file(entry.path());
         }
     }
-    state.repository.commit(&staging, &id)?;
+    state.repository.commit(&staging, id)?;
     cleanup.disarm();
     tracing::info!("stored bundle {id}");
     let mut body = json!({ "name": id.name, "version": id.version, "stored": true });
     if activate_after {
-        let info = activate(state, &id).await?;
+        let info = activate(state, id).await?;
         body["active"] = json!(info);
     }
     Ok((StatusCode::CREATED, Json(body)))

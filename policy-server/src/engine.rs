@@ -293,24 +293,48 @@ impl Engine {
         if let Some(r) = recorded.filter(|r| r.len() == d) {
             cases.push(("a recorded observation", r.to_vec()));
         }
+        let layers = self.manifest.consensus.as_ref().map_or(0, |c| c.layers);
         for (what, obs) in cases {
-            let history: Vec<f32> = (0..h).flat_map(|_| obs.iter().copied()).collect();
-            for actor in 0..self.actor_count() {
-                let out = self
-                    .infer(
-                        actor,
-                        &BatchInput {
-                            obs: &obs,
-                            history: &history,
-                            batch: 1,
-                        },
-                    )
-                    .map_err(|e| EngineError::Trial(format!("on {what}: {e}")))?;
-                let a = out.actions[0];
-                if !a.iter().all(|v| v.is_finite() && (-1.0..=1.0).contains(v)) {
-                    return Err(EngineError::Trial(format!(
-                        "on {what}, actor {actor} gave {a:?}: actions must be finite and in [-1, 1]"
-                    )));
+            // Every plan the worker runs: the lone robot's (batch 1) and the batched one at
+            // the smallest and largest batch it forms.
+            for batch in [1, 2, crate::MAX_BATCH] {
+                let obs: Vec<f32> = (0..batch).flat_map(|_| obs.iter().copied()).collect();
+                let history: Vec<f32> = (0..batch * h)
+                    .flat_map(|_| obs[..d].iter().copied())
+                    .collect();
+                for actor in 0..self.actor_count() {
+                    let out = self
+                        .infer(
+                            actor,
+                            &BatchInput {
+                                obs: &obs,
+                                history: &history,
+                                batch,
+                            },
+                        )
+                        .map_err(|e| {
+                            EngineError::Trial(format!("on {what} at batch {batch}: {e}"))
+                        })?;
+                    let shaped = out.actions.len() == batch
+                        && (layers == 0
+                            || (out.classes.len() == batch
+                                && out.classes.iter().all(|c| c.len() == layers)));
+                    if !shaped {
+                        return Err(EngineError::Trial(format!(
+                            "on {what} at batch {batch}, actor {actor} answered {} actions and {} class rows",
+                            out.actions.len(),
+                            out.classes.len()
+                        )));
+                    }
+                    if let Some(a) = out
+                        .actions
+                        .iter()
+                        .find(|a| !a.iter().all(|v| v.is_finite() && (-1.0..=1.0).contains(v)))
+                    {
+                        return Err(EngineError::Trial(format!(
+                            "on {what} at batch {batch}, actor {actor} gave {a:?}: actions must be finite and in [-1, 1]"
+                        )));
+                    }
                 }
             }
         }
@@ -338,7 +362,12 @@ impl Engine {
         let obs = Tensor::from_shape(&[b, d], input.obs).map_err(fail)?;
         let mut classes = Vec::new();
         let mut actor_inputs: TVec<TValue> = tvec![obs.into()];
-        let mut guard = self.states.lock().expect("not poisoned");
+        // A panic inside tract (caught by the worker) leaves the lock poisoned; the states
+        // are rebuilt by every run, so carry on with them.
+        let mut guard = self
+            .states
+            .lock()
+            .unwrap_or_else(std::sync::PoisonError::into_inner);
         let states = &mut *guard;
         let (consensus_state, actor_states) = if b == 1 {
             (states.consensus_one.as_mut(), &mut states.actors_one)

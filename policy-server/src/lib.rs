@@ -18,7 +18,7 @@ pub use hcswarm_core::ObservationHistory;
 pub use hcswarm_transport::{ZenohEndpoints, free_loopback_port, zenoh_config};
 pub use metrics::{DropReason, Hop, Metrics};
 pub use repository::{BundleId, IndexEntry, Repository, RepositoryError, RepositoryState};
-pub use service::{ActiveBundle, MAX_BATCH, ServiceShared};
+pub use service::{ActiveBundle, MAX_BATCH, MAX_ROBOTS, SLOT_DEPTH, ServiceShared, agent_index};
 
 use admin::AdminState;
 use hcswarm_core::{RobotTopic, SwarmKeys};
@@ -31,8 +31,10 @@ use std::sync::Arc;
 pub struct ServerConfig {
     /// Swarm whose robots to serve.
     pub swarm: String,
-    /// Robots to serve; `None` serves every robot of the swarm. With bundles that have one
-    /// actor per agent index, a robot's position in this list is its index.
+    /// Robots to serve; `None` serves every robot of the swarm (the histories of at most
+    /// [`MAX_ROBOTS`], the longest silent forgotten first). With bundles that have
+    /// one actor per agent index, a robot's position in this list is its index; without a
+    /// list, the number its id ends with.
     pub robots: Option<Vec<String>>,
     /// Repository directory.
     pub repository: PathBuf,
@@ -91,6 +93,7 @@ pub struct PolicyServer {
     shutdown: Option<tokio::sync::oneshot::Sender<()>>,
     http: Option<tokio::task::JoinHandle<()>>,
     worker: Option<std::thread::JoinHandle<()>>,
+    inbox: Arc<service::Inbox>,
     subscribers: Vec<zenoh::pubsub::Subscriber<()>>,
     session: zenoh::Session,
 }
@@ -109,12 +112,14 @@ impl PolicyServer {
             active: Default::default(),
             metrics: Metrics::default(),
             last_observation: Default::default(),
+            fault: Default::default(),
         });
         let state = Arc::new(AdminState {
             service: shared.clone(),
             repository,
             token: config.token.clone(),
             lock: tokio::sync::Mutex::new(()),
+            uploads: tokio::sync::Semaphore::new(admin::MAX_CONCURRENT_UPLOADS),
             max_upload_bytes: config.max_upload_bytes,
         });
         Self::restore(&state, config.initial_bundle.as_deref()).await?;
@@ -123,7 +128,7 @@ impl PolicyServer {
         let session = zenoh::open(zconfig)
             .await
             .map_err(|e| StartError::Zenoh(e.to_string()))?;
-        let (tx, rx) = std::sync::mpsc::channel();
+        let inbox = Arc::new(service::Inbox::default());
         let key_exprs: Vec<String> = match &config.robots {
             Some(robots) => robots
                 .iter()
@@ -134,7 +139,7 @@ impl PolicyServer {
         };
         let mut subscribers = Vec::new();
         for key in key_exprs {
-            let (tx, shared, keys) = (tx.clone(), shared.clone(), keys.clone());
+            let (inbox, shared, keys) = (inbox.clone(), shared.clone(), keys.clone());
             let sub = session
                 .declare_subscriber(key)
                 .callback(move |sample| {
@@ -146,14 +151,13 @@ impl PolicyServer {
                         &shared.metrics,
                     ) {
                         shared.metrics.observations.inc();
-                        let _ = tx.send(inc);
+                        inbox.push(inc, &shared.metrics);
                     }
                 })
                 .await
                 .map_err(|e| StartError::Zenoh(e.to_string()))?;
             subscribers.push(sub);
         }
-        drop(tx);
         let worker = service::Worker::new(
             shared.clone(),
             session.clone(),
@@ -162,7 +166,10 @@ impl PolicyServer {
         );
         let worker = std::thread::Builder::new()
             .name("hcswarm-inference".into())
-            .spawn(move || worker.run(rx))
+            .spawn({
+                let inbox = inbox.clone();
+                move || worker.run(&inbox)
+            })
             .expect("spawning the inference thread");
 
         let listener = tokio::net::TcpListener::bind(config.admin_addr)
@@ -195,6 +202,7 @@ impl PolicyServer {
             shutdown: Some(shutdown),
             http: Some(http),
             worker: Some(worker),
+            inbox,
             subscribers,
             session,
         })
@@ -265,6 +273,7 @@ impl PolicyServer {
         for sub in self.subscribers.drain(..) {
             let _ = sub.undeclare().await;
         }
+        self.inbox.close();
         if let Some(worker) = self.worker.take() {
             let _ = tokio::task::spawn_blocking(move || worker.join()).await;
         }

@@ -22,6 +22,17 @@ pub enum DropReason {
     NoBundle,
     /// Inference failed (the robot's runtime stops for want of an action).
     InferenceError,
+    /// An older observation of a robot that sent a newer one before it was answered: it
+    /// entered the robot's history, only the newest is answered.
+    Superseded,
+    /// A robot's slot was full ([`crate::SLOT_DEPTH`]): its oldest was dropped.
+    Overflow,
+    /// [`crate::MAX_ROBOTS`] robots were already waiting.
+    TooManyRobots,
+    /// A bundle with one actor per agent index and a robot without an index among them.
+    UnknownAgent,
+    /// The bundle's action was NaN or infinite (the robot gets no answer and stops).
+    NonFinite,
 }
 
 impl DropReason {
@@ -32,6 +43,11 @@ impl DropReason {
             DropReason::Mismatch => "mismatch",
             DropReason::NoBundle => "no_bundle",
             DropReason::InferenceError => "inference_error",
+            DropReason::Superseded => "superseded",
+            DropReason::Overflow => "overflow",
+            DropReason::TooManyRobots => "too_many_robots",
+            DropReason::UnknownAgent => "unknown_agent",
+            DropReason::NonFinite => "non_finite",
         }
     }
 }
@@ -86,6 +102,7 @@ pub struct Metrics {
     pub swaps: Counter,
     pub refusals: Counter,
     pub admin_requests: Counter,
+    pub worker_panics: Counter,
 }
 
 impl Default for Metrics {
@@ -107,6 +124,12 @@ impl Default for Metrics {
         let swaps = Counter::default();
         let refusals = Counter::default();
         let admin_requests = Counter::default();
+        let worker_panics = Counter::default();
+        registry.register(
+            "worker_panics",
+            "Panics of the inference worker, caught (its batch unanswered)",
+            worker_panics.clone(),
+        );
         registry.register(
             "observations",
             "Observations received and decoded",
@@ -159,6 +182,7 @@ impl Default for Metrics {
             swaps,
             refusals,
             admin_requests,
+            worker_panics,
         }
     }
 }

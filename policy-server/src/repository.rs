@@ -164,7 +164,9 @@ impl Repository {
         Ok(dir)
     }
 
-    /// Moves a validated staging directory into place as `id`, by one rename.
+    /// Moves a validated staging directory into place as `id`, by one rename, after every
+    /// file in it and the directory itself reached the disk: a crash leaves either the whole
+    /// bundle or none of it.
     pub fn commit(&self, staging: &Path, id: &BundleId) -> Result<(), RepositoryError> {
         let target = self.bundle_dir(id);
         if target.exists() {
@@ -172,6 +174,14 @@ impl Repository {
         }
         let parent = target.parent().expect("bundle dirs have a parent");
         std::fs::create_dir_all(parent).map_err(io(parent))?;
+        for entry in std::fs::read_dir(staging).map_err(io(staging))? {
+            let path = entry.map_err(io(staging))?.path();
+            if path.is_file() {
+                std::fs::File::open(&path)
+                    .and_then(|f| f.sync_all())
+                    .map_err(io(&path))?;
+            }
+        }
         sync_dir(staging);
         std::fs::rename(staging, &target).map_err(io(&target))?;
         sync_dir(parent);

@@ -1,10 +1,13 @@
 //! The inference service: observations in over Zenoh, actions out.
 //!
 //! A Zenoh callback decodes each observation (dropping and counting malformed ones) and
-//! queues it; one worker thread, off the async executor, drains the queue, batches the
-//! robots that arrived together, keeps each robot's last H observations, runs the active
-//! bundle and publishes one action per observation. The worker takes the active bundle
-//! once per batch, so a swap never splits a batch and queued observations survive it.
+//! puts it in the robot's slot of the [`Inbox`]; one worker thread, off the async executor,
+//! takes batches of at most one robot each, round robin, keeps each robot's last H
+//! observations, runs the active bundle and publishes the action answering each robot's
+//! newest observation. A robot's slot holds at most [`SLOT_DEPTH`] observations: a robot
+//! that floods only overwrites its own oldest ones, and costs the others one batch row.
+//! The worker takes the active bundle once per batch, so a swap never splits a batch and
+//! queued observations survive it.
 
 use crate::engine::{BatchInput, Engine};
 use crate::metrics::{DropReason, Hop, Metrics};
@@ -14,14 +17,95 @@ use hcswarm_core::{
     ActionMsg, OBSERVATION_LAYOUT_VERSION, ObservationMsg, RobotTopic, SwarmKeys, WIRE_VERSION,
     WireError, WireMessage,
 };
-use std::collections::HashMap;
-use std::sync::mpsc::Receiver;
-use std::sync::{Arc, Mutex};
+use std::collections::{HashMap, VecDeque};
+use std::sync::{Arc, Condvar, Mutex, PoisonError};
 use std::time::Instant;
 use zenoh::Wait;
 
 /// Most observations answered by one batched inference.
 pub const MAX_BATCH: usize = 256;
+
+/// Observations a robot's slot holds before its oldest is dropped. All of them enter the
+/// robot's history, in order (the consensus sees every tick, as in training); only the
+/// newest is answered, since a runtime waits for the answer to its newest tick alone.
+pub const SLOT_DEPTH: usize = 16;
+
+/// Most robots the server keeps a history for when it serves a whole swarm (no robot list):
+/// beyond it, the robot heard from longest ago is forgotten.
+pub const MAX_ROBOTS: usize = 4096;
+
+/// Observations waiting for the worker, one slot per robot.
+#[derive(Default)]
+pub struct Inbox {
+    state: Mutex<InboxState>,
+    ready: Condvar,
+}
+
+#[derive(Default)]
+struct InboxState {
+    slots: HashMap<String, VecDeque<Incoming>>,
+    /// Robots with a non-empty slot, in the order they are served.
+    turn: VecDeque<String>,
+    closed: bool,
+}
+
+impl Inbox {
+    /// Queues an observation in its robot's slot, dropping (and counting) the slot's oldest
+    /// when full, or the observation itself when [`MAX_ROBOTS`] robots are waiting.
+    pub fn push(&self, inc: Incoming, metrics: &Metrics) {
+        let mut s = self.state.lock().unwrap_or_else(PoisonError::into_inner);
+        let waiting = s.slots.len();
+        match s.slots.get_mut(&inc.key_robot) {
+            Some(slot) => {
+                if slot.len() >= SLOT_DEPTH {
+                    slot.pop_front();
+                    metrics.drop_observation(DropReason::Overflow);
+                }
+                slot.push_back(inc);
+            }
+            None if waiting >= MAX_ROBOTS => {
+                metrics.drop_observation(DropReason::TooManyRobots);
+                return;
+            }
+            None => {
+                s.turn.push_back(inc.key_robot.clone());
+                s.slots.insert(inc.key_robot.clone(), VecDeque::from([inc]));
+            }
+        }
+        drop(s);
+        self.ready.notify_one();
+    }
+
+    /// Waits for work and moves the slots of up to `max` robots into `out`, the robot
+    /// waiting longest first; `false` once closed and empty.
+    pub fn take(&self, max: usize, out: &mut Vec<VecDeque<Incoming>>) -> bool {
+        let mut s = self.state.lock().unwrap_or_else(PoisonError::into_inner);
+        while s.turn.is_empty() {
+            if s.closed {
+                return false;
+            }
+            s = self.ready.wait(s).unwrap_or_else(PoisonError::into_inner);
+        }
+        while out.len() < max {
+            let Some(robot) = s.turn.pop_front() else {
+                break;
+            };
+            if let Some(slot) = s.slots.remove(&robot) {
+                out.push(slot);
+            }
+        }
+        true
+    }
+
+    /// No more observations: the worker ends once it has answered what waits.
+    pub fn close(&self) {
+        self.state
+            .lock()
+            .unwrap_or_else(PoisonError::into_inner)
+            .closed = true;
+        self.ready.notify_all();
+    }
+}
 
 /// The active bundle, as the worker and the admin API share it.
 pub struct ActiveBundle {
@@ -37,6 +121,8 @@ pub struct ServiceShared {
     pub metrics: Metrics,
     /// The newest observation received, for trial inferences of new bundles.
     pub last_observation: Mutex<Option<Vec<f32>>>,
+    /// The inference worker's last caught panic: when, and its message.
+    pub fault: Mutex<Option<(Instant, String)>>,
 }
 
 /// A decoded observation, the robot its key named, and when the callback had it.
@@ -85,10 +171,22 @@ pub fn decode_sample(
     }
 }
 
-/// A robot's recent observations and its agent index.
+/// A robot's recent observations, its agent index and when it was last heard from.
 struct RobotHistory {
     history: ObservationHistory,
-    agent_index: usize,
+    agent_index: Option<usize>,
+    last_batch: u64,
+}
+
+/// A robot's agent index for bundles with one actor per index: its position in the served
+/// list when one is given, otherwise the number its id ends with (`robot-2` is 2); never
+/// the order robots happen to arrive in.
+pub fn agent_index(served: &[String], robot: &str) -> Option<usize> {
+    if !served.is_empty() {
+        return served.iter().position(|r| r == robot);
+    }
+    let digits = robot.len() - robot.trim_end_matches(|c: char| c.is_ascii_digit()).len();
+    robot[robot.len() - digits..].parse().ok()
 }
 
 /// The worker: drains the queue and answers.
@@ -100,6 +198,7 @@ pub struct Worker {
     robot_order: Vec<String>,
     histories: HashMap<String, RobotHistory>,
     publishers: HashMap<String, zenoh::pubsub::Publisher<'static>>,
+    batches: u64,
     // Batch buffers, reused.
     obs: Vec<f32>,
     history: Vec<f32>,
@@ -119,97 +218,121 @@ impl Worker {
             robot_order,
             histories: HashMap::new(),
             publishers: HashMap::new(),
+            batches: 0,
             obs: Vec::new(),
             history: Vec::new(),
         }
     }
 
-    /// Runs until every sender of `queue` is gone.
-    pub fn run(mut self, queue: Receiver<Incoming>) {
-        let mut pending = Vec::with_capacity(MAX_BATCH);
-        while let Ok(first) = queue.recv() {
-            pending.push(first);
-            while pending.len() < MAX_BATCH {
-                match queue.try_recv() {
-                    Ok(m) => pending.push(m),
-                    Err(_) => break,
-                }
-            }
+    /// Runs until the inbox is closed and empty. A panic while answering a batch is caught
+    /// and counted, its robots get no answer (so each stops by its deadline), the fault is
+    /// reported by `/v2/health/ready`, and the worker carries on with the next batch.
+    pub fn run(mut self, inbox: &Inbox) {
+        let mut slots = Vec::with_capacity(MAX_BATCH);
+        while inbox.take(MAX_BATCH, &mut slots) {
             let dequeued = Instant::now();
-            for inc in &pending {
+            for inc in slots.iter().flatten() {
                 let queued = dequeued.saturating_duration_since(inc.received);
                 self.shared.metrics.hop(Hop::Queue, queued.as_secs_f64());
             }
-            self.answer(&mut pending, dequeued);
+            let answered = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
+                self.answer(&mut slots, dequeued)
+            }));
+            if let Err(panic) = answered {
+                let what = panic
+                    .downcast_ref::<&str>()
+                    .map(|s| s.to_string())
+                    .or_else(|| panic.downcast_ref::<String>().cloned())
+                    .unwrap_or_else(|| "a panic".into());
+                tracing::error!("the inference worker panicked ({what}); carrying on");
+                self.shared.metrics.worker_panics.inc();
+                *self
+                    .shared
+                    .fault
+                    .lock()
+                    .unwrap_or_else(PoisonError::into_inner) = Some((Instant::now(), what));
+            }
+            slots.clear();
         }
     }
 
-    fn answer(&mut self, pending: &mut Vec<Incoming>, dequeued: Instant) {
+    fn answer(&mut self, slots: &mut [VecDeque<Incoming>], dequeued: Instant) {
         let Some(active) = self.shared.active.load_full() else {
-            for _ in pending.drain(..) {
+            for _ in slots.iter().flatten() {
                 self.shared.metrics.drop_observation(DropReason::NoBundle);
             }
             return;
         };
         let m = active.engine.manifest();
         let (d, h) = (m.observation.size, m.history);
-        // Drop what the bundle cannot answer.
-        pending.retain(|inc| {
-            let ok = inc.msg.layout == OBSERVATION_LAYOUT_VERSION
-                && inc.msg.task == m.task
-                && inc.msg.obs.len() == d
-                && inc.msg.obs.iter().all(|v| v.is_finite());
-            if !ok {
-                self.shared.metrics.drop_observation(DropReason::Mismatch);
-            }
-            ok
-        });
-        if let Some(last) = pending.last() {
-            *self.shared.last_observation.lock().expect("not poisoned") =
-                Some(last.msg.obs.clone());
-        }
-        // Each robot at most once per batch, so its history advances in order.
-        while !pending.is_empty() {
-            let mut seen = std::collections::HashSet::new();
-            let (batch, rest): (Vec<Incoming>, Vec<Incoming>) = pending
-                .drain(..)
-                .partition(|inc| seen.insert(inc.key_robot.clone()));
-            *pending = rest;
-            self.answer_batch(&active, batch, d, h, dequeued);
-        }
-    }
-
-    fn answer_batch(
-        &mut self,
-        active: &ActiveBundle,
-        batch: Vec<Incoming>,
-        d: usize,
-        h: usize,
-        dequeued: Instant,
-    ) {
         let actors = active.engine.actor_count();
-        let next_index = self.histories.len();
-        for inc in &batch {
-            let order = &self.robot_order;
-            let entry = self
-                .histories
-                .entry(inc.key_robot.clone())
-                .or_insert_with(|| RobotHistory {
-                    history: ObservationHistory::new(),
-                    agent_index: order
-                        .iter()
-                        .position(|r| *r == inc.key_robot)
-                        .unwrap_or(next_index),
-                });
-            entry
-                .history
-                .push(inc.msg.episode, inc.msg.seq, &inc.msg.obs, h);
+        self.batches += 1;
+        // Every usable observation enters its robot's history in order; the newest of each
+        // slot is answered.
+        let mut batch: Vec<Incoming> = Vec::with_capacity(slots.len());
+        for slot in slots.iter_mut() {
+            let mut newest = None;
+            while let Some(inc) = slot.pop_front() {
+                let ok = inc.msg.layout == OBSERVATION_LAYOUT_VERSION
+                    && inc.msg.task == m.task
+                    && inc.msg.obs.len() == d
+                    && inc.msg.obs.iter().all(|v| v.is_finite());
+                if !ok {
+                    self.shared.metrics.drop_observation(DropReason::Mismatch);
+                    continue;
+                }
+                if !self.histories.contains_key(&inc.key_robot) {
+                    self.make_room();
+                    let index = agent_index(&self.robot_order, &inc.key_robot);
+                    self.histories.insert(
+                        inc.key_robot.clone(),
+                        RobotHistory {
+                            history: ObservationHistory::new(),
+                            agent_index: index,
+                            last_batch: 0,
+                        },
+                    );
+                }
+                let entry = self.histories.get_mut(&inc.key_robot).expect("inserted");
+                entry.last_batch = self.batches;
+                entry
+                    .history
+                    .push(inc.msg.episode, inc.msg.seq, &inc.msg.obs, h);
+                if newest.replace(inc).is_some() {
+                    self.shared.metrics.drop_observation(DropReason::Superseded);
+                }
+            }
+            batch.extend(newest);
+        }
+        if let Some(last) = batch.last() {
+            *self
+                .shared
+                .last_observation
+                .lock()
+                .unwrap_or_else(PoisonError::into_inner) = Some(last.msg.obs.clone());
         }
         // Group by actor (one group unless the bundle has one actor per agent index).
         let mut groups: Vec<Vec<&Incoming>> = vec![Vec::new(); actors];
         for inc in &batch {
-            let idx = self.histories[&inc.key_robot].agent_index % actors;
-            groups[idx].push(inc);
+            let index = if actors == 1 {
+                Some(0)
+            } else {
+                self.histories[&inc.key_robot]
+                    .agent_index
+                    .filter(|&i| i < actors)
+            };
+            match index {
+                Some(i) => groups[i].push(inc),
+                None => {
+                    tracing::warn!(
+                        "{} has no agent index among the bundle's {actors} actors: not answered",
+                        inc.key_robot
+                    );
+                    self.shared
+                        .metrics
+                        .drop_observation(DropReason::UnknownAgent);
+                }
+            }
         }
         for (actor, group) in groups.into_iter().enumerate() {
             if group.is_empty() {
@@ -246,7 +369,18 @@ impl Worker {
             }
             metrics.batch_size.observe(group.len() as f64);
             let out = match result {
-                Ok(out) => out,
+                Ok(out) if out.actions.len() == group.len() => out,
+                Ok(out) => {
+                    tracing::error!(
+                        "the bundle answered {} rows for {} robots",
+                        out.actions.len(),
+                        group.len()
+                    );
+                    for _ in &group {
+                        metrics.drop_observation(DropReason::InferenceError);
+                    }
+                    continue;
+                }
                 Err(e) => {
                     tracing::error!("inference failed for {} robots: {e}", group.len());
                     for _ in &group {
@@ -257,6 +391,11 @@ impl Worker {
             };
             let stamp_ns = now_ns();
             for (i, inc) in group.iter().enumerate() {
+                if !out.actions[i].iter().all(|v| v.is_finite()) {
+                    // Never an action the robot would have to repair: no answer, it stops.
+                    self.shared.metrics.drop_observation(DropReason::NonFinite);
+                    continue;
+                }
                 let msg = ActionMsg {
                     wire: WIRE_VERSION,
                     robot: inc.key_robot.clone(),
@@ -275,6 +414,22 @@ impl Worker {
         }
     }
 
+    /// Forgets the robot heard from longest ago when [`MAX_ROBOTS`] are known.
+    fn make_room(&mut self) {
+        if self.histories.len() < MAX_ROBOTS {
+            return;
+        }
+        if let Some(oldest) = self
+            .histories
+            .iter()
+            .min_by_key(|(_, h)| h.last_batch)
+            .map(|(r, _)| r.clone())
+        {
+            self.histories.remove(&oldest);
+            self.publishers.remove(&oldest);
+        }
+    }
+
     fn publish(&mut self, robot: &str, payload: Vec<u8>) {
         if !self.publishers.contains_key(robot) {
             let key = match self.keys.robot(robot, RobotTopic::Action) {
@@ -284,12 +439,12 @@ impl Worker {
                     return;
                 }
             };
-            // Actions are reliable and block rather than drop under congestion: every
-            // observation gets its answer, and runtimes discard the ones that come late.
+            // Under congestion an action is dropped rather than waited on: one slow robot's
+            // link must not hold the worker (the robot stops by its deadline).
             let publisher = self
                 .session
                 .declare_publisher(key)
-                .congestion_control(zenoh::qos::CongestionControl::Block)
+                .congestion_control(zenoh::qos::CongestionControl::Drop)
                 // Sent at once, not held back for batching: a control loop waits on it.
                 .express(true)
                 .wait();
@@ -316,4 +471,87 @@ pub fn now_ns() -> u64 {
     std::time::SystemTime::now()
         .duration_since(std::time::UNIX_EPOCH)
         .map_or(0, |d| d.as_nanos() as u64)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn incoming(robot: &str, seq: u64) -> Incoming {
+        Incoming {
+            key_robot: robot.into(),
+            msg: ObservationMsg {
+                wire: WIRE_VERSION,
+                robot: robot.into(),
+                episode: 0,
+                seq,
+                stamp_ns: 0,
+                task: hcswarm_core::Task::Rendezvous,
+                layout: OBSERVATION_LAYOUT_VERSION,
+                obs: vec![0.0; 4],
+            },
+            received: Instant::now(),
+        }
+    }
+
+    #[test]
+    fn the_inbox_serves_robots_in_turn_and_bounds_each_slot() {
+        let inbox = Inbox::default();
+        let metrics = Metrics::default();
+        for seq in 0..1000 {
+            inbox.push(incoming("flood", seq), &metrics);
+        }
+        inbox.push(incoming("calm", 0), &metrics);
+        let mut out = Vec::new();
+        assert!(inbox.take(MAX_BATCH, &mut out));
+        assert_eq!(out.len(), 2, "one slot per robot");
+        let flood: Vec<u64> = out[0].iter().map(|i| i.msg.seq).collect();
+        assert_eq!(
+            flood,
+            ((1000 - SLOT_DEPTH as u64)..1000).collect::<Vec<_>>()
+        );
+        assert_eq!(out[1][0].key_robot, "calm");
+        assert_eq!(
+            metrics.dropped(DropReason::Overflow),
+            1000 - SLOT_DEPTH as u64
+        );
+        // At most `max` robots per batch, the rest keep their turn.
+        out.clear();
+        for r in 0..5 {
+            inbox.push(incoming(&format!("r{r}"), 0), &metrics);
+        }
+        assert!(inbox.take(3, &mut out));
+        assert_eq!(out.len(), 3);
+        out.clear();
+        assert!(inbox.take(3, &mut out));
+        assert_eq!(
+            out.iter()
+                .map(|s| s[0].key_robot.as_str())
+                .collect::<Vec<_>>(),
+            ["r3", "r4"]
+        );
+        inbox.close();
+        out.clear();
+        assert!(!inbox.take(3, &mut out));
+    }
+
+    #[test]
+    fn the_inbox_refuses_new_robots_beyond_its_bound() {
+        let inbox = Inbox::default();
+        let metrics = Metrics::default();
+        for r in 0..MAX_ROBOTS + 10 {
+            inbox.push(incoming(&format!("random-name-{r}"), 0), &metrics);
+        }
+        assert_eq!(metrics.dropped(DropReason::TooManyRobots), 10);
+    }
+
+    #[test]
+    fn agent_indices_are_explicit() {
+        let listed = vec!["b".to_owned(), "a".to_owned()];
+        assert_eq!(agent_index(&listed, "a"), Some(1));
+        assert_eq!(agent_index(&listed, "robot-0"), None);
+        assert_eq!(agent_index(&[], "robot-12"), Some(12));
+        assert_eq!(agent_index(&[], "epuck4021"), Some(4021));
+        assert_eq!(agent_index(&[], "visitor"), None);
+    }
 }

@@ -26,6 +26,8 @@ const STEP: Duration = Duration::from_secs(20);
 struct Harness {
     server: Option<PolicyServer>,
     client: zenoh::Session,
+    /// The server's Zenoh endpoint, for more client sessions.
+    endpoint: String,
     http: reqwest::Client,
     base: String,
     actions: mpsc::UnboundedReceiver<ActionMsg>,
@@ -66,7 +68,7 @@ async fn start_serving(
         .unwrap();
     let client_config = zenoh_config(&ZenohEndpoints {
         listen: vec![],
-        connect: vec![endpoint],
+        connect: vec![endpoint.clone()],
         low_latency: false,
     })
     .unwrap();
@@ -88,6 +90,7 @@ async fn start_serving(
     let mut h = Harness {
         server: Some(server),
         client,
+        endpoint,
         http: reqwest::Client::new(),
         base,
         actions,
@@ -287,14 +290,16 @@ async fn answers_every_observation_exactly_once_with_the_bundles_action() {
     let robots = ["r0", "r1", "r2"];
     let steps = 200;
     let mut sent: BTreeMap<String, Vec<ObservationMsg>> = BTreeMap::new();
+    // Tick by tick, as runtimes send: every robot's observation, then their answers.
+    let mut actions = Vec::new();
     for seq in 0..steps {
         for r in robots {
             let msg = observation(r, 1, seq, Task::Rendezvous);
             h.publish(&msg).await;
             sent.entry(r.to_owned()).or_default().push(msg);
         }
+        actions.extend(h.collect(robots.len()).await);
     }
-    let actions = h.collect(robots.len() * steps as usize).await;
     let mut seen = HashMap::new();
     for a in &actions {
         assert_eq!((a.bundle.as_str(), a.bundle_version.as_str()), ("rdv", "1"));
@@ -361,9 +366,20 @@ async fn hot_swap_and_rollback_under_load_lose_nothing() {
     );
     let mut h = start(&dir.path().join("repo"), Some(v1), 1 << 20).await;
 
-    // Stream observations from a second task while the admin calls run.
+    // Stream observations from a second task while the admin calls run, tick by tick as
+    // runtimes do: both robots' observations, then both answers.
     let publisher = h.client.clone();
     let streaming = tokio::spawn(async move {
+        let (tx, mut answered) = mpsc::unbounded_channel();
+        let _answers = publisher
+            .declare_subscriber(format!("hcswarm/{SWARM}/robot/*/action"))
+            .callback(move |sample| {
+                if let Ok(a) = ActionMsg::from_bytes(&sample.payload().to_bytes()) {
+                    let _ = tx.send(a.seq);
+                }
+            })
+            .await
+            .unwrap();
         for seq in 0..600u64 {
             for r in ["a", "b"] {
                 let msg = observation(r, 1, seq, Task::Rendezvous);
@@ -373,7 +389,11 @@ async fn hot_swap_and_rollback_under_load_lose_nothing() {
                     .await
                     .unwrap();
             }
-            tokio::time::sleep(Duration::from_micros(500)).await;
+            let mut got = 0;
+            while got < 2 {
+                let s = timeout(STEP, answered.recv()).await.unwrap().unwrap();
+                got += usize::from(s == seq);
+            }
         }
     });
     tokio::time::sleep(Duration::from_millis(60)).await;
@@ -757,5 +777,119 @@ async fn serves_only_the_listed_robots_with_their_agent_index() {
     let want = single_action(&engine, 1, &b.obs);
     let got = answers[0].action;
     assert!((got[0] - want[0]).abs() <= 1e-5 && (got[1] - want[1]).abs() <= 1e-5);
+    h.stop().await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_flooding_robot_costs_the_others_no_answer() {
+    let dir = tempfile::tempdir().unwrap();
+    let v1 = fixture(
+        dir.path(),
+        &FixtureSpec::hcmarl("rdv", "1", Task::Rendezvous, 3),
+    );
+    let mut h = start(&dir.path().join("repo"), Some(v1), 1 << 20).await;
+    // Each robot on a session (a link) of its own, as on the floor.
+    let open = || {
+        zenoh::open(
+            zenoh_config(&ZenohEndpoints {
+                listen: vec![],
+                connect: vec![h.endpoint.clone()],
+                low_latency: false,
+            })
+            .unwrap(),
+        )
+    };
+    let calm = open().await.unwrap();
+    let (tx, mut calm_actions) = mpsc::unbounded_channel();
+    let _calm_answers = calm
+        .declare_subscriber(format!("hcswarm/{SWARM}/robot/calm/action"))
+        .callback(move |sample| {
+            let _ = tx.send(ActionMsg::from_bytes(&sample.payload().to_bytes()).unwrap());
+        })
+        .await
+        .unwrap();
+    // One robot publishes as fast as its link takes it, for the whole test.
+    let publisher = open().await.unwrap();
+    let flooder = publisher.clone();
+    let flooding = tokio::spawn(async move {
+        for seq in 0..20_000u64 {
+            let msg = observation("flood", 1, seq, Task::Rendezvous);
+            publisher
+                .put(format!("hcswarm/{SWARM}/robot/flood/obs"), msg.to_bytes())
+                .await
+                .unwrap();
+            if seq % 64 == 0 {
+                tokio::task::yield_now().await;
+            }
+        }
+    });
+    tokio::time::sleep(Duration::from_millis(50)).await;
+    // The calm robot ticks at 50 Hz: every tick is answered.
+    for seq in 0..50u64 {
+        let msg = observation("calm", 1, seq, Task::Rendezvous);
+        calm.put(format!("hcswarm/{SWARM}/robot/calm/obs"), msg.to_bytes())
+            .congestion_control(CongestionControl::Block)
+            .await
+            .unwrap();
+        let a = timeout(STEP, calm_actions.recv()).await.unwrap().unwrap();
+        assert_eq!(a.seq, seq);
+        tokio::time::sleep(Duration::from_millis(20)).await;
+    }
+    flooding.abort();
+    let _ = flooder.close().await;
+    let _ = calm.close().await;
+    let metrics = h.get("/metrics").await.1;
+    let dropped = |reason: &str| -> u64 {
+        let prefix = format!("hcswarm_policy_dropped_total{{reason=\"{reason}\"}} ");
+        metrics
+            .lines()
+            .find_map(|l| l.strip_prefix(&prefix))
+            .map_or(0, |v| v.trim().parse().unwrap())
+    };
+    assert!(
+        dropped("superseded") + dropped("overflow") > 0,
+        "the flood was absorbed in its own slot: {metrics}"
+    );
+    h.stop().await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn agent_indices_come_from_robot_ids_not_arrival_order() {
+    let dir = tempfile::tempdir().unwrap();
+    let mut spec = FixtureSpec::mappo("happo", "1", Task::Rendezvous, 5);
+    spec.actors = 2;
+    let bundle_dir = fixture(dir.path(), &spec);
+    let mut h = start(&dir.path().join("repo"), Some(bundle_dir.clone()), 1 << 20).await;
+    // robot-1 first, then robot-0, in one burst (one batch), then a robot with no index.
+    let one = observation("robot-1", 0, 0, Task::Rendezvous);
+    let zero = observation("robot-0", 0, 0, Task::Rendezvous);
+    let visitor = observation("visitor", 0, 0, Task::Rendezvous);
+    h.publish(&one).await;
+    h.publish(&zero).await;
+    h.publish(&visitor).await;
+    let answers = h.collect(2).await;
+    tokio::time::sleep(Duration::from_millis(300)).await;
+    assert!(h.actions.try_recv().is_err(), "the visitor got an answer");
+    let engine = Engine::load(&read_bundle(&bundle_dir).unwrap(), None).unwrap();
+    for a in &answers {
+        let (actor, obs) = match a.robot.as_str() {
+            "robot-0" => (0, &zero.obs),
+            "robot-1" => (1, &one.obs),
+            other => panic!("answered {other}"),
+        };
+        let want = single_action(&engine, actor, obs);
+        assert!(
+            (a.action[0] - want[0]).abs() <= 1e-5 && (a.action[1] - want[1]).abs() <= 1e-5,
+            "{} ran actor {actor}",
+            a.robot
+        );
+    }
+    // The visitor and the harness's "probe" observations have no agent index.
+    let metrics = h.get("/metrics").await.1;
+    let unknown: u64 = metrics
+        .lines()
+        .find_map(|l| l.strip_prefix("hcswarm_policy_dropped_total{reason=\"unknown_agent\"} "))
+        .map_or(0, |v| v.trim().parse().unwrap());
+    assert!(unknown >= 1, "{metrics}");
     h.stop().await;
 }

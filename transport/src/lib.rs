@@ -40,6 +40,10 @@ impl ZenohEndpoints {
     }
 }
 
+/// Longest a put with dropping congestion control waits for its link's queue, in
+/// microseconds, before the message is dropped.
+pub const DROP_WAIT_US: u64 = 5_000;
+
 /// A Zenoh configuration for `endpoints`.
 pub fn zenoh_config(endpoints: &ZenohEndpoints) -> zenoh::Result<zenoh::Config> {
     let mut config = zenoh::Config::default();
@@ -52,6 +56,17 @@ pub fn zenoh_config(endpoints: &ZenohEndpoints) -> zenoh::Result<zenoh::Config> 
     config.insert_json5(
         "connect/endpoints",
         &serde_json::to_string(&endpoints.connect)?,
+    )?;
+    // hcswarm publishes with congestion control that drops (a tick never blocks on a slow
+    // peer). Zenoh drops a message when no batch of its priority's queue frees within
+    // `wait_before_drop`; with express messages (one batch each) and Zenoh's 2 batches a
+    // queue, a 1 ms scheduling hiccup of its transmit task on a busy 2-core host dropped a
+    // third action published in one burst. A 4-batch queue and a 5 ms wait, bounded and far
+    // below a 50 ms action deadline, keep those; a link that is really stalled still drops.
+    config.insert_json5("transport/link/tx/queue/size/data", "4")?;
+    config.insert_json5(
+        "transport/link/tx/queue/congestion_control/drop/wait_before_drop",
+        &DROP_WAIT_US.to_string(),
     )?;
     if endpoints.low_latency {
         config.insert_json5("transport/unicast/lowlatency", "true")?;

@@ -13,6 +13,10 @@ x-hcswarm: &hcswarm
     context: ..
     dockerfile: docker/Dockerfile
   restart: unless-stopped
+  # The image's tini forwards signals; `docker compose stop` sends SIGTERM, and every
+  # hcswarm process stops its robots' wheels before it exits.
+  stop_signal: SIGTERM
+  stop_grace_period: 5s
   environment:
     RUST_LOG: info
 

@@ -55,6 +55,15 @@ pub fn run(args: EpuckEmulatorArgs) -> Result<()> {
     for (i, addr) in emulator.addresses().iter().enumerate() {
         println!("robot {i}: {addr}");
     }
+    // SIGINT or SIGTERM: the world stops after its tick, every emulated robot with it.
+    let stop = super::stop_on_signals();
+    let handle = emulator.stopper();
+    std::thread::spawn(move || {
+        while !stop.load(std::sync::atomic::Ordering::Relaxed) {
+            std::thread::sleep(Duration::from_millis(20));
+        }
+        handle.stop();
+    });
     let report = emulator.join().context("running the emulator")?;
     super::sim_node::print_report(&report);
     Ok(())

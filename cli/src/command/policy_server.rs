@@ -68,9 +68,7 @@ pub fn run(args: PolicyServerArgs) -> Result<()> {
                 server.admin_addr
             ),
         }
-        tokio::signal::ctrl_c()
-            .await
-            .context("waiting for Ctrl-C")?;
+        super::signalled().await;
         println!("shutting down");
         server.shutdown().await;
         Ok(())

@@ -5,7 +5,6 @@ use clap::Args;
 use hcswarm_adapters::{SimNode, SimNodeConfig, SimNodeReport, StepMode};
 use hcswarm_core::Task;
 use hcswarm_sim::TaskConfig;
-use std::sync::atomic::AtomicBool;
 use std::time::Duration;
 
 #[derive(Args, Debug)]
@@ -55,7 +54,7 @@ pub fn run(args: SimNodeArgs) -> Result<()> {
             timeout: Duration::from_millis(args.tick_timeout_ms),
         }
     };
-    let stop = AtomicBool::new(false);
+    let stop = super::stop_on_signals();
     let report = SimNode::run(config, &stop).context("running the simulator node")?;
     print_report(&report);
     Ok(())

@@ -3,7 +3,8 @@
 //! left stuck while an escape existed).
 //!
 //! Run with: `cargo bench -p hcswarm-tests --bench filter_reliability`
-//! (`HCSWARM_BENCH_EPISODES` sets the adversarial episode count, default 10 000;
+//! (`HCSWARM_BENCH_ONLY=packed` runs only the packed crowds of 40;
+//! `HCSWARM_BENCH_EPISODES` sets the adversarial episode count, default 10 000;
 //! `HCSWARM_SIDESTEP_DEG` and `HCSWARM_STALL_FRACTION` override the deadlock rule's angle and
 //! threshold, for sweeps).
 
@@ -40,6 +41,11 @@ fn main() {
         safety.stall_fraction = f;
     }
     let top_speed = Calibration::E_PUCK2.top_speed();
+
+    packed_crowds(&safety);
+    if std::env::var("HCSWARM_BENCH_ONLY").is_ok_and(|s| s == "packed") {
+        return;
+    }
 
     println!("## Antipodal ring swaps, at most 400 steps at 10 Hz");
     println!();
@@ -128,4 +134,56 @@ fn main() {
             );
         }
     }
+}
+
+/// 40 robots packed closer than the safety distance, all told to drive at full speed to the
+/// centre (which they cannot all reach): how often the filter brakes, holds or leaves a
+/// robot jammed, and whether the team settles or circles, with and without the deadlock
+/// rule's hysteresis.
+fn packed_crowds(safety: &SafetyConfig) {
+    let (n, steps, seeds) = (40, 300u32, 4u64);
+    let top = Calibration::E_PUCK2.top_speed() * hcswarm_tests::scenes::CONTROL_PERIOD_S;
+    println!("## Packed crowds: {n} robots to the centre, {steps} steps, {seeds} seeds per arena");
+    println!();
+    println!(
+        "| arena half-side (m) | hysteresis | robot-ticks | braking | holding | jammed | settled | contacts | speed over the last 50 steps (of the top) |"
+    );
+    println!("|---|---|---|---|---|---|---|---|---|");
+    for half in [0.6f32, 0.45, 0.4] {
+        for hysteresis in [true, false] {
+            let config = SafetyConfig {
+                sidestep_patience_ticks: if hysteresis {
+                    safety.sidestep_patience_ticks
+                } else {
+                    0
+                },
+                ..safety.clone()
+            };
+            let (mut brakes, mut holds, mut jammed, mut settled, mut contacts) = (0, 0, 0, 0, 0);
+            let mut late = 0.0;
+            for seed in 0..seeds {
+                let starts = adversarial_starts(n, seed, half);
+                let out = go_to_goal(&config, &starts, &|_, _| Point::origin(), steps, true, half);
+                brakes += out.brakes;
+                holds += out.holds;
+                jammed += out.jammed;
+                settled += out.settled;
+                contacts += out.contacts;
+                let tail = &out.travel_per_step[out.travel_per_step.len().saturating_sub(50)..];
+                late += tail.iter().sum::<f32>() / (tail.len() * n) as f32 / top;
+            }
+            let ticks = f64::from(steps) * (n as u64 * seeds) as f64;
+            let pct = |c: u32| format!("{:.2} %", 100.0 * f64::from(c) / ticks);
+            println!(
+                "| {half} | {} | {ticks} | {} | {} | {} | {} | {contacts} | {:.3} |",
+                if hysteresis { "on" } else { "off" },
+                pct(brakes),
+                pct(holds),
+                pct(jammed),
+                pct(settled),
+                late / seeds as f32
+            );
+        }
+    }
+    println!();
 }

@@ -46,7 +46,21 @@ pub struct EmulatorConfig {
     pub episodes: Option<u64>,
     /// How long to wait for every robot's client before the first tick.
     pub ready_timeout: Duration,
+    /// What a robot does when its client goes away. By default it stops.
+    pub link_loss: LinkLoss,
     pub zenoh: ZenohEndpoints,
+}
+
+/// What an emulated robot does when its Wi-Fi client closes, drops or falls silent.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub enum LinkLoss {
+    /// The robot stops (a firmware with a watchdog; the emulator's default).
+    #[default]
+    Stops,
+    /// The robot keeps its last wheel speeds, as the E-puck2's STM32 firmware does: it
+    /// applies each command's speeds and blocks reading the next one, with no timeout
+    /// (docs/runtime.md, "What the E-puck2 does with a silent or closed client").
+    KeepsLastSpeeds,
 }
 
 impl EmulatorConfig {
@@ -70,6 +84,7 @@ impl EmulatorConfig {
             seed: 1,
             episodes: Some(1),
             ready_timeout: Duration::from_secs(30),
+            link_loss: LinkLoss::default(),
             zenoh,
         }
     }
@@ -93,6 +108,25 @@ struct Shared {
     hidden_until: Mutex<Vec<Option<Instant>>>,
     bad_bytes: AtomicU64,
     stop: AtomicBool,
+    link_loss: LinkLoss,
+}
+
+impl Shared {
+    /// What robot `fw` drives at now, with or without a client.
+    fn applied(&self, fw: &Firmware) -> WheelSpeeds {
+        if fw.client.is_some() || self.link_loss == LinkLoss::KeepsLastSpeeds {
+            fw.wheels
+        } else {
+            WheelSpeeds::STOP
+        }
+    }
+
+    /// The client went away: the robot stops, unless it keeps its last speeds.
+    fn client_gone(&self, fw: &mut Firmware) {
+        if self.link_loss == LinkLoss::Stops {
+            fw.wheels = WheelSpeeds::STOP;
+        }
+    }
 }
 
 /// Stops a running emulator's world after its current tick.
@@ -128,6 +162,7 @@ impl EpuckEmulator {
             robots: (0..n).map(|_| Mutex::new(Firmware::default())).collect(),
             bad_bytes: AtomicU64::new(0),
             stop: AtomicBool::new(false),
+            link_loss: config.link_loss,
             refuse_until: Mutex::new(None),
             hidden_until: Mutex::new(vec![None; n]),
         });
@@ -169,7 +204,7 @@ impl EpuckEmulator {
             if let Some(client) = fw.client.take() {
                 let _ = client.shutdown(Shutdown::Both);
             }
-            fw.wheels = WheelSpeeds::STOP;
+            self.shared.client_gone(&mut fw);
         }
     }
 
@@ -190,11 +225,7 @@ impl EpuckEmulator {
     /// The wheel speeds robot `robot`'s firmware applies now.
     pub fn wheels(&self, robot: usize) -> WheelSpeeds {
         let fw = self.shared.robots[robot].lock().expect("firmware lock");
-        if fw.client.is_some() {
-            fw.wheels
-        } else {
-            WheelSpeeds::STOP
-        }
+        self.shared.applied(&fw)
     }
 
     /// Bytes received that started no command.
@@ -284,7 +315,7 @@ fn serve(i: usize, stream: TcpStream, shared: &Shared) {
         if let Some(old) = fw.client.replace(writer) {
             let _ = old.shutdown(Shutdown::Both);
         }
-        fw.wheels = WheelSpeeds::STOP;
+        shared.client_gone(&mut fw);
     }
     let mut stream = stream;
     let mut pending: Vec<u8> = Vec::with_capacity(2 * COMMAND_SIZE);
@@ -318,7 +349,7 @@ fn serve(i: usize, stream: TcpStream, shared: &Shared) {
         }
     }
     let mut fw = shared.robots[i].lock().expect("firmware lock");
-    fw.wheels = WheelSpeeds::STOP;
+    shared.client_gone(&mut fw);
 }
 
 /// Applies a command and answers it.
@@ -440,12 +471,7 @@ fn run_world(config: &EmulatorConfig, shared: &Shared) -> Result<SimNodeReport, 
         std::thread::sleep(next_tick.saturating_duration_since(Instant::now()));
         next_tick += period;
         for (w, robot) in wheels.iter_mut().zip(&shared.robots) {
-            let fw = robot.lock().expect("firmware lock");
-            *w = if fw.client.is_some() {
-                fw.wheels
-            } else {
-                WheelSpeeds::STOP
-            };
+            *w = shared.applied(&robot.lock().expect("firmware lock"));
         }
         let outcome = env.step_wheels(&wheels);
         let world = env.world();
@@ -588,6 +614,29 @@ mod tests {
         wait_for("a fresh sensor packet", || {
             link.sensors().is_some_and(|(_, at)| at > before)
         });
+    }
+
+    #[test]
+    fn a_robot_that_keeps_its_last_speeds_drives_on_after_its_client_is_gone() {
+        // The firmware's real behaviour: a cut Wi-Fi leaves the robot at its last speeds.
+        // Nothing on the host side can stop a robot it cannot reach.
+        for (link_loss, keeps) in [(LinkLoss::KeepsLastSpeeds, true), (LinkLoss::Stops, false)] {
+            let port = free_loopback_port().unwrap();
+            let zenoh = ZenohEndpoints::new(&[format!("tcp/127.0.0.1:{port}")], &[]);
+            let mut config =
+                EmulatorConfig::new("emu", TaskConfig::new(Task::Rendezvous, 1), 0, zenoh);
+            config.link_loss = link_loss;
+            let emu = EpuckEmulator::start(config).unwrap();
+            let mut client = TcpStream::connect(emu.addresses()[0]).unwrap();
+            client
+                .write_all(&Command::drive(400, 400).encode())
+                .unwrap();
+            wait_for("the command", || emu.wheels(0).left == 400.0);
+            emu.cut_links(Duration::from_secs(5));
+            std::thread::sleep(Duration::from_millis(50));
+            assert_eq!(emu.wheels(0).left == 400.0, keeps, "{link_loss:?}");
+            drop(client);
+        }
     }
 
     #[test]

@@ -7,5 +7,5 @@ pub mod link;
 pub mod protocol;
 
 pub use adapter::{EpuckAdapter, EpuckConfig};
-pub use emulator::{EmulatorConfig, EpuckEmulator};
+pub use emulator::{EmulatorConfig, EpuckEmulator, LinkLoss};
 pub use link::{EpuckLink, LinkConfig};

@@ -2,7 +2,7 @@
 
 use anyhow::{Context, Result};
 use clap::Args;
-use hcswarm_adapters::epuck::{EmulatorConfig, EpuckEmulator};
+use hcswarm_adapters::epuck::{EmulatorConfig, EpuckEmulator, LinkLoss};
 use hcswarm_core::Task;
 use hcswarm_sim::TaskConfig;
 use std::net::IpAddr;
@@ -31,6 +31,10 @@ pub struct EpuckEmulatorArgs {
     /// Episodes to run (0: until interrupted).
     #[arg(long, default_value_t = 1)]
     pub episodes: u64,
+    /// Robots keep their last wheel speeds when their client goes away, as the E-puck2's
+    /// firmware does [default: they stop].
+    #[arg(long)]
+    pub keep_last_speeds: bool,
     /// Longest wait for every robot's first command, s.
     #[arg(long, default_value_t = 60)]
     pub ready_timeout_s: u64,
@@ -51,6 +55,9 @@ pub fn run(args: EpuckEmulatorArgs) -> Result<()> {
     config.seed = args.seed;
     config.episodes = (args.episodes > 0).then_some(args.episodes);
     config.ready_timeout = Duration::from_secs(args.ready_timeout_s);
+    if args.keep_last_speeds {
+        config.link_loss = LinkLoss::KeepsLastSpeeds;
+    }
     let emulator = EpuckEmulator::start(config).context("starting the emulator")?;
     for (i, addr) in emulator.addresses().iter().enumerate() {
         println!("robot {i}: {addr}");

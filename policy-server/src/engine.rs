@@ -142,7 +142,30 @@ fn check_io(
 
 /// Loads and optimises a model; with `batch_one_inputs`, the inputs are fixed to these
 /// shapes (batch 1), which lets tract drop the symbolic-shape work of each call.
+/// Parses and optimises a model with tract. tract panics on some malformed graphs (the
+/// fuzzer found one: an output named by no node), so a panic is caught and refuses the
+/// model like any other parse error; the caller's active bundle keeps serving.
 fn load_plan(
+    file: &str,
+    bytes: &[u8],
+    batch_one_inputs: Option<&[Vec<usize>]>,
+) -> Result<Plan, EngineError> {
+    std::panic::catch_unwind(|| load_plan_unguarded(file, bytes, batch_one_inputs)).unwrap_or_else(
+        |panic| {
+            let what = panic
+                .downcast_ref::<&str>()
+                .map(|s| s.to_string())
+                .or_else(|| panic.downcast_ref::<String>().cloned())
+                .unwrap_or_else(|| "a panic".into());
+            Err(EngineError::Onnx {
+                file: file.to_owned(),
+                message: format!("tract could not load it ({what})"),
+            })
+        },
+    )
+}
+
+fn load_plan_unguarded(
     file: &str,
     bytes: &[u8],
     batch_one_inputs: Option<&[Vec<usize>]>,
@@ -173,6 +196,27 @@ fn parse_proto(file: &str, bytes: &[u8]) -> Result<ModelProto, EngineError> {
         file: file.to_owned(),
         message: e.to_string(),
     })?;
+    // Every graph output must name a value the graph defines (tract's parser indexes by
+    // the name and panics otherwise; the fuzzer found it).
+    if let Some(g) = &proto.graph {
+        let defined: std::collections::HashSet<&str> = g
+            .input
+            .iter()
+            .map(|v| v.name.as_str())
+            .chain(g.initializer.iter().map(|t| t.name.as_str()))
+            .chain(
+                g.node
+                    .iter()
+                    .flat_map(|n| n.output.iter().map(String::as_str)),
+            )
+            .collect();
+        if let Some(o) = g.output.iter().find(|o| !defined.contains(o.name.as_str())) {
+            return Err(EngineError::Interface {
+                file: file.to_owned(),
+                message: format!("output {:?} is defined by no node, input or weight", o.name),
+            });
+        }
+    }
     // Saturating ops (tract's tanh among them) can hide non-finite weights from a trial
     // inference, so look at the weights themselves.
     for t in proto.graph.iter().flat_map(|g| &g.initializer) {

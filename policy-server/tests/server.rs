@@ -893,3 +893,24 @@ async fn agent_indices_come_from_robot_ids_not_arrival_order() {
     assert!(unknown >= 1, "{metrics}");
     h.stop().await;
 }
+
+#[test]
+fn a_model_whose_output_no_node_defines_is_refused_not_a_panic() {
+    // The fuzzer's find (fuzz/regressions/onnx_model/): tract's parser panicked on it.
+    let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("../fuzz/regressions/onnx_model");
+    let mut crashes = 0;
+    for entry in std::fs::read_dir(dir).unwrap() {
+        let bytes = std::fs::read(entry.unwrap().path()).unwrap();
+        let spec = FixtureSpec::mappo("crash", "1", Task::Rendezvous, 1);
+        let mut manifest = spec.manifest();
+        manifest
+            .files
+            .insert("actor.onnx".into(), hcswarm_bundle::sha256_hex(&bytes));
+        let files = BTreeMap::from([("actor.onnx".to_owned(), bytes)]);
+        let bundle = hcswarm_bundle::BundleFiles::verify(manifest, files).unwrap();
+        let err = Engine::load(&bundle, None).err().expect("refused");
+        assert!(err.to_string().contains("defined by no node"), "{err}");
+        crashes += 1;
+    }
+    assert!(crashes > 0);
+}

@@ -176,6 +176,8 @@ struct RobotHistory {
     history: ObservationHistory,
     agent_index: Option<usize>,
     last_batch: u64,
+    /// Whether its missing agent index was logged (once per robot, not per tick).
+    warned: bool,
 }
 
 /// A robot's agent index for bundles with one actor per index: its position in the served
@@ -290,6 +292,7 @@ impl Worker {
                             history: ObservationHistory::new(),
                             agent_index: index,
                             last_batch: 0,
+                            warned: false,
                         },
                     );
                 }
@@ -314,20 +317,24 @@ impl Worker {
         // Group by actor (one group unless the bundle has one actor per agent index).
         let mut groups: Vec<Vec<&Incoming>> = vec![Vec::new(); actors];
         for inc in &batch {
+            let robot = self
+                .histories
+                .get_mut(&inc.key_robot)
+                .expect("in the history");
             let index = if actors == 1 {
                 Some(0)
             } else {
-                self.histories[&inc.key_robot]
-                    .agent_index
-                    .filter(|&i| i < actors)
+                robot.agent_index.filter(|&i| i < actors)
             };
             match index {
                 Some(i) => groups[i].push(inc),
                 None => {
-                    tracing::warn!(
-                        "{} has no agent index among the bundle's {actors} actors: not answered",
-                        inc.key_robot
-                    );
+                    if !std::mem::replace(&mut robot.warned, true) {
+                        tracing::warn!(
+                            "{} has no agent index among the bundle's {actors} actors: not answered",
+                            inc.key_robot
+                        );
+                    }
                     self.shared
                         .metrics
                         .drop_observation(DropReason::UnknownAgent);

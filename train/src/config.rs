@@ -197,7 +197,7 @@ impl CurriculumConfig {
     }
 }
 
-/// HC-MARL's consensus builders and attention fusion (DESIGN.md, "The algorithm"). Defaults
+/// HC-MARL's consensus builders and attention fusion (docs/training.md, "HC-MARL"). Defaults
 /// are the DINO/COLA reference values where they exist.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]

@@ -1,4 +1,4 @@
-//! Export of a trained policy as a model bundle (DESIGN.md's contract): `manifest.json` with
+//! Export of a trained policy as a model bundle (docs/contracts.md, "Model bundle"): `manifest.json` with
 //! checksums, `actor.onnx` (MAPPO, HC-MARL) or `actor_<i>.onnx` per agent index (HAPPO), and
 //! for HC-MARL `consensus.onnx`, whose output the actor reads beside the observation.
 

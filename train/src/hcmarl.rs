@@ -1,4 +1,4 @@
-//! What HC-MARL adds to MAPPO (Feng et al., 2024; DESIGN.md, "The algorithm"): HC-MARL is the
+//! What HC-MARL adds to MAPPO (Feng et al., 2024; docs/training.md, "HC-MARL"): HC-MARL is the
 //! MAPPO update of [`crate::trainer`] with a [`Consensus`] in front of actor and critic.
 //!
 //! - Per layer m a student MLP reads m rows of the robot's own history, `stride` apart, and

@@ -31,6 +31,9 @@ enum Command {
     Runtime(command::runtime::RuntimeArgs),
     /// Serve a swarm's robots with the active bundle over Zenoh, with the admin API.
     PolicyServer(command::policy_server::PolicyServerArgs),
+    /// Write a swarm's test certificate authority, a certificate per process and the
+    /// access-control list, for a locked-down Zenoh (mutual TLS + ACL).
+    ZenohPki(command::zenoh_pki::ZenohPkiArgs),
     /// Talk to a policy server's admin API; write fixture bundles.
     Models(command::models::ModelsArgs),
     /// Train a team policy on the simulator and export it as a bundle.
@@ -67,6 +70,7 @@ fn main() -> ExitCode {
         Command::Runtime(args) => command::runtime::run(args),
         Command::PolicyServer(args) => command::policy_server::run(args),
         Command::Models(args) => command::models::run(args),
+        Command::ZenohPki(args) => command::zenoh_pki::run(args),
         Command::Train(args) => command::train::run_train(args),
         Command::Eval(args) => command::train::run_eval(args),
         Command::Export(args) => command::train::run_export(args),
@@ -92,7 +96,10 @@ mod tests {
         let path = Path::new(env!("CARGO_MANIFEST_DIR"))
             .join("../docker")
             .join(file);
-        serde_yaml::from_str(&std::fs::read_to_string(&path).unwrap()).unwrap()
+        let mut value: serde_yaml::Value =
+            serde_yaml::from_str(&std::fs::read_to_string(&path).unwrap()).unwrap();
+        value.apply_merge().unwrap();
+        value
     }
 
     /// Every `command` of every service of a compose file laid over `compose.yaml`, by
@@ -110,11 +117,28 @@ mod tests {
                     .map(|w| w.as_str().unwrap().to_owned())
                     .collect();
                 // What clap would read from the environment the file sets.
-                let environment = service
-                    .get("environment")
-                    .unwrap_or(&base["services"][name]["environment"]);
+                // Compose merges an overlay's environment into the base file's.
+                let mut environment = base["services"][name]["environment"].clone();
+                if let Some(overlay) = service.get("environment").and_then(|e| e.as_mapping()) {
+                    if environment.as_mapping().is_none() {
+                        environment = serde_yaml::Value::Mapping(Default::default());
+                    }
+                    let merged = environment.as_mapping_mut().unwrap();
+                    for (k, v) in overlay {
+                        merged.insert(k.clone(), v.clone());
+                    }
+                }
                 if environment.get("HCSWARM_TOKEN").is_some() {
                     words.push("--token=from-the-environment".into());
+                }
+                for (var, flag) in [
+                    ("HCSWARM_ZENOH_TLS_DIR", "--zenoh-tls-dir"),
+                    ("HCSWARM_ZENOH_IDENTITY", "--zenoh-identity"),
+                    ("HCSWARM_ZENOH_ACL", "--zenoh-acl"),
+                ] {
+                    if let Some(value) = environment.get(var) {
+                        words.push(format!("{flag}={}", value.as_str().unwrap()));
+                    }
                 }
                 Some((name.as_str().unwrap().to_owned(), words))
             })
@@ -135,6 +159,48 @@ mod tests {
                 let argv = std::iter::once("hcswarm".to_owned()).chain(words);
                 let cli = Cli::try_parse_from(argv)
                     .unwrap_or_else(|e| panic!("{file}, service {service}: {e}"));
+                // A service on tls/ endpoints has its own certificate and the ACL; one on
+                // tcp/ has neither.
+                let (endpoints, identity) = match &cli.command {
+                    Command::Runtime(args) => (args.zenoh.endpoints(), args.robot.clone()),
+                    Command::SimNode(args) => (args.zenoh.endpoints(), "sim-node".to_owned()),
+                    Command::PolicyServer(args) => {
+                        let mut z =
+                            hcswarm_transport::ZenohEndpoints::new(&args.listen, &args.connect);
+                        z.security = args.security.security();
+                        (z, "policy-server".to_owned())
+                    }
+                    _ => panic!("{file}: unexpected service {service}"),
+                };
+                let tls = endpoints
+                    .connect
+                    .iter()
+                    .chain(&endpoints.listen)
+                    .map(|e| e.starts_with("tls/"));
+                let tls: BTreeSet<bool> = tls.collect();
+                assert_eq!(
+                    tls.len(),
+                    1,
+                    "{file}, {service}: tls/ and tcp/ endpoints mixed"
+                );
+                if tls.contains(&true) {
+                    let security = &endpoints.security;
+                    let cert = security
+                        .tls
+                        .as_ref()
+                        .unwrap_or_else(|| panic!("{file}, {service}: tls/ without a certificate"));
+                    assert_eq!(
+                        cert.certificate,
+                        Path::new("/etc/hcswarm/pki").join(format!("{identity}.pem")),
+                        "{file}, {service}"
+                    );
+                    assert!(
+                        security.access_control.is_some(),
+                        "{file}, {service}: no ACL"
+                    );
+                } else {
+                    assert_eq!(endpoints.security.tls, None, "{file}, {service}");
+                }
                 match cli.command {
                     Command::Runtime(args) => {
                         assert!(robots.insert(args.robot.clone()), "{file}: robot twice");

@@ -125,6 +125,8 @@ async fn zenoh_figures(dir: &std::path::Path) {
         listen: vec![endpoint.clone()],
         connect: vec![],
         low_latency: false,
+        mode: Default::default(),
+        security: Default::default(),
     };
     let server = PolicyServer::start(config).await.unwrap();
     let echo = zenoh::open(
@@ -132,6 +134,8 @@ async fn zenoh_figures(dir: &std::path::Path) {
             listen: vec!["tcp/127.0.0.1:0".into()],
             connect: vec![endpoint.clone()],
             low_latency: false,
+            mode: Default::default(),
+            security: Default::default(),
         })
         .unwrap(),
     )
@@ -237,6 +241,8 @@ async fn client(endpoint: &str) {
             listen: vec![],
             connect: vec![endpoint.to_owned()],
             low_latency: false,
+            mode: Default::default(),
+            security: Default::default(),
         })
         .unwrap(),
     )

@@ -61,6 +61,8 @@ async fn start_serving(
         listen: vec![endpoint.clone()],
         connect: vec![],
         low_latency: false,
+        mode: Default::default(),
+        security: Default::default(),
     };
     let server = timeout(STEP, PolicyServer::start(config))
         .await
@@ -70,6 +72,8 @@ async fn start_serving(
         listen: vec![],
         connect: vec![endpoint.clone()],
         low_latency: false,
+        mode: Default::default(),
+        security: Default::default(),
     })
     .unwrap();
     let client = timeout(STEP, zenoh::open(client_config))
@@ -795,6 +799,8 @@ async fn a_flooding_robot_costs_the_others_no_answer() {
                 listen: vec![],
                 connect: vec![h.endpoint.clone()],
                 low_latency: false,
+                mode: Default::default(),
+                security: Default::default(),
             })
             .unwrap(),
         )

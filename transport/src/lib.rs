@@ -1,15 +1,22 @@
 //! Zenoh session settings shared by hcswarm's processes: the simulator node, the policy
 //! server and every robot's runtime open their sessions through [`zenoh_config`].
 //!
-//! Sessions run in peer mode with multicast scouting off, on the endpoints given, so tests
+//! Sessions run in peer mode (or as clients of a router) with multicast scouting off, on the endpoints given, so tests
 //! and demos only ever talk over loopback; [`ZenohEndpoints::low_latency`] switches on
 //! Zenoh's low-latency unicast transport (QoS off), which every peer of a swarm must then use.
+//!
+//! [`ZenohSecurity`] locks a session down (mutual TLS, user-password, an access-control list,
+//! a message-size cap; [`security`]); [`pki`] makes a swarm's test certificate authority.
 //!
 //! Under the low-latency transport, of two peers that learn of each other by gossip only the
 //! one with the greater Zenoh id connects: that transport holds a single link, and when both
 //! peers opened one at the same instant each kept the other's and refused its own, so both
 //! links closed and the pair stayed unconnected (gossip does not retry).
 
+pub mod pki;
+pub mod security;
+
+pub use security::{MAX_MESSAGE_BYTES, TlsIdentity, UserCredentials, ZenohSecurity};
 use serde::{Deserialize, Serialize};
 
 /// Where a Zenoh session listens and what it connects to.
@@ -27,6 +34,14 @@ pub struct ZenohEndpoints {
     /// agree on it. By default off.
     #[serde(default)]
     pub low_latency: bool,
+    /// Peer (the default: peers mesh among themselves) or client (connected to Zenoh routers
+    /// only, listening nowhere: the topology with a router in the middle, where a router
+    /// relays between clients but not between peers).
+    #[serde(default)]
+    pub mode: SessionMode,
+    /// TLS, authentication, access control and the message-size cap.
+    #[serde(default)]
+    pub security: ZenohSecurity,
 }
 
 impl ZenohEndpoints {
@@ -36,8 +51,19 @@ impl ZenohEndpoints {
             listen: listen.to_vec(),
             connect: connect.to_vec(),
             low_latency: false,
+            mode: SessionMode::Peer,
+            security: ZenohSecurity::default(),
         }
     }
+}
+
+/// How a session joins: as a peer of a mesh, or as a client of routers.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum SessionMode {
+    #[default]
+    Peer,
+    Client,
 }
 
 /// Longest a put with dropping congestion control waits for its link's queue, in
@@ -47,7 +73,24 @@ pub const DROP_WAIT_US: u64 = 5_000;
 /// A Zenoh configuration for `endpoints`.
 pub fn zenoh_config(endpoints: &ZenohEndpoints) -> zenoh::Result<zenoh::Config> {
     let mut config = zenoh::Config::default();
-    config.insert_json5("mode", "\"peer\"")?;
+    match endpoints.mode {
+        SessionMode::Peer => config.insert_json5("mode", "\"peer\"")?,
+        SessionMode::Client => {
+            if !endpoints.listen.is_empty() {
+                return Err((format!(
+                    "a Zenoh client listens nowhere, but listen endpoints {:?} are given",
+                    endpoints.listen
+                ))
+                .into());
+            }
+            if endpoints.connect.is_empty() {
+                return Err("a Zenoh client needs a router to connect to".into());
+            }
+            config.insert_json5("mode", "\"client\"")?;
+            // A client started before its router keeps trying instead of exiting.
+            config.insert_json5("connect/exit_on_failure", "false")?;
+        }
+    }
     config.insert_json5("scouting/multicast/enabled", "false")?;
     config.insert_json5(
         "listen/endpoints",
@@ -68,6 +111,8 @@ pub fn zenoh_config(endpoints: &ZenohEndpoints) -> zenoh::Result<zenoh::Config> 
         "transport/link/tx/queue/congestion_control/drop/wait_before_drop",
         &DROP_WAIT_US.to_string(),
     )?;
+    let all: Vec<&String> = endpoints.listen.iter().chain(&endpoints.connect).collect();
+    endpoints.security.apply(&all, &mut config)?;
     if endpoints.low_latency {
         config.insert_json5("transport/unicast/lowlatency", "true")?;
         config.insert_json5("transport/unicast/qos/enabled", "false")?;

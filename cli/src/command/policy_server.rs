@@ -26,8 +26,9 @@ pub struct PolicyServerArgs {
     /// Repository directory; it keeps bundles and the active choice across restarts.
     #[arg(long, default_value = "policy-repository")]
     pub repository: PathBuf,
-    /// Zenoh endpoints to listen on.
-    #[arg(long, default_value = "tcp/127.0.0.1:7447")]
+    /// Zenoh endpoints to listen on [default in peer mode: tcp/127.0.0.1:7447, or
+    /// tls/127.0.0.1:7447 with a TLS identity; none in client mode].
+    #[arg(long)]
     pub listen: Vec<String>,
     /// Zenoh endpoints to connect to.
     #[arg(long)]
@@ -37,22 +38,42 @@ pub struct PolicyServerArgs {
     /// ZENOH_RUNTIME='(rx: (worker_threads: 4))' (docs/runtime.md, "Latency").
     #[arg(long)]
     pub low_latency: bool,
+    /// peer: the swarm's peers meet at this server's endpoint; client: connect to Zenoh
+    /// routers only (--connect) and listen nowhere.
+    #[arg(long, value_enum, default_value_t = super::ZenohMode::Peer)]
+    pub zenoh_mode: super::ZenohMode,
+    #[command(flatten)]
+    pub security: super::ZenohSecurityArgs,
     /// Largest upload accepted, in MiB.
     #[arg(long, default_value_t = 64)]
     pub max_upload_mib: usize,
 }
 
+impl PolicyServerArgs {
+    /// The Zenoh settings, with the peer-mode default listener.
+    pub fn endpoints(&self) -> ZenohEndpoints {
+        let security = self.security.security();
+        let mut listen = self.listen.clone();
+        if listen.is_empty() && self.zenoh_mode == super::ZenohMode::Peer {
+            let scheme = if security.tls.is_some() { "tls" } else { "tcp" };
+            listen.push(format!("{scheme}/127.0.0.1:7447"));
+        }
+        let mut zenoh = ZenohEndpoints::new(&listen, &self.connect);
+        zenoh.low_latency = self.low_latency;
+        zenoh.mode = self.zenoh_mode.into();
+        zenoh.security = security;
+        zenoh
+    }
+}
+
 pub fn run(args: PolicyServerArgs) -> Result<()> {
+    let zenoh = args.endpoints();
     let mut config = ServerConfig::new(&args.swarm, args.repository, &args.token);
     config.initial_bundle = args.bundle;
     config.admin_addr = args.admin;
     config.robots = args.robots;
     config.max_upload_bytes = args.max_upload_mib << 20;
-    config.zenoh = ZenohEndpoints {
-        listen: args.listen,
-        connect: args.connect,
-        low_latency: args.low_latency,
-    };
+    config.zenoh = zenoh;
     let runtime = tokio::runtime::Runtime::new().context("starting the async runtime")?;
     runtime.block_on(async move {
         let server = PolicyServer::start(config)

@@ -1,0 +1,451 @@
+//! A locked-down swarm on loopback: real Zenoh sessions over mutual TLS with the swarm's
+//! access-control list. Peers without a certificate of the swarm's authority get nothing and
+//! deliver nothing; a robot cannot publish another robot's observations, actions or poses;
+//! a message over the size cap is dropped; a wrong password keeps a peer out.
+
+use hcswarm_transport::pki::write_swarm_pki;
+use hcswarm_transport::security::{
+    CAPTURE_BRIDGE, POLICY_SERVER, TlsIdentity, UserCredentials, router_config,
+    swarm_access_control,
+};
+use hcswarm_transport::{
+    SessionMode, ZenohEndpoints, ZenohSecurity, free_loopback_port, open_session,
+};
+use std::collections::HashSet;
+use std::path::Path;
+use std::sync::Mutex;
+use std::sync::mpsc::{Receiver, channel};
+use std::time::{Duration, Instant};
+use zenoh::Wait;
+use zenoh::qos::CongestionControl;
+
+const SWARM: &str = "lab";
+
+/// Zenoh's runtimes are shared by the sessions of a process; the tests take turns.
+static ONE_AT_A_TIME: Mutex<()> = Mutex::new(());
+
+struct Pki {
+    dir: tempfile::TempDir,
+}
+
+impl Pki {
+    fn new(identities: &[&str]) -> Self {
+        let dir = tempfile::tempdir().unwrap();
+        let ids: Vec<String> = identities.iter().map(|s| s.to_string()).collect();
+        write_swarm_pki(
+            dir.path(),
+            &ids,
+            &["localhost".into(), "127.0.0.1".into()],
+            2,
+        )
+        .unwrap();
+        let robots: Vec<String> = ids
+            .iter()
+            .filter(|id| id.starts_with("robot-"))
+            .cloned()
+            .collect();
+        let acl = swarm_access_control(SWARM, &robots).unwrap();
+        std::fs::write(dir.path().join("acl.json5"), acl.to_string()).unwrap();
+        Self { dir }
+    }
+
+    fn security(&self, identity: &str) -> ZenohSecurity {
+        ZenohSecurity {
+            tls: Some(TlsIdentity::in_dir(self.dir.path(), identity)),
+            access_control: Some(self.dir.path().join("acl.json5")),
+            ..ZenohSecurity::default()
+        }
+    }
+}
+
+fn endpoints(listen: &[String], connect: &[String], security: ZenohSecurity) -> ZenohEndpoints {
+    let mut z = ZenohEndpoints::new(listen, connect);
+    z.security = security;
+    z
+}
+
+fn tls_port() -> String {
+    format!("tls/127.0.0.1:{}", free_loopback_port().unwrap())
+}
+
+fn wait_peers(session: &zenoh::Session, peers: usize, what: &str) {
+    let deadline = Instant::now() + Duration::from_secs(15);
+    loop {
+        let n = session
+            .info()
+            .peers_zid()
+            .wait()
+            .collect::<HashSet<_>>()
+            .len();
+        if n >= peers {
+            return;
+        }
+        assert!(
+            Instant::now() < deadline,
+            "{what}: {n} of {peers} peers after 15 s"
+        );
+        std::thread::sleep(Duration::from_millis(20));
+    }
+}
+
+fn wait_routers(session: &zenoh::Session, what: &str) {
+    let deadline = Instant::now() + Duration::from_secs(15);
+    while session.info().routers_zid().wait().count() == 0 {
+        assert!(Instant::now() < deadline, "{what}: no router after 15 s");
+        std::thread::sleep(Duration::from_millis(20));
+    }
+}
+
+type Heard = Receiver<(String, Vec<u8>)>;
+
+fn listen(session: &zenoh::Session, key: &str) -> (Heard, zenoh::pubsub::Subscriber<()>) {
+    let (tx, rx) = channel();
+    let sub = session
+        .declare_subscriber(key)
+        .callback(move |s| {
+            let _ = tx.send((s.key_expr().to_string(), s.payload().to_bytes().to_vec()));
+        })
+        .wait()
+        .unwrap();
+    (rx, sub)
+}
+
+fn key(rest: &str) -> String {
+    format!("hcswarm/{SWARM}/{rest}")
+}
+
+fn put(session: &zenoh::Session, rest: &str, payload: &[u8]) {
+    session
+        .put(key(rest), payload.to_vec())
+        .congestion_control(CongestionControl::Block)
+        .wait()
+        .unwrap();
+}
+
+/// Collects what `heard` receives until `done` says it has everything, or 10 s.
+fn collect_until(
+    heard: &Heard,
+    done: impl Fn(&[(String, Vec<u8>)]) -> bool,
+) -> Vec<(String, Vec<u8>)> {
+    let deadline = Instant::now() + Duration::from_secs(10);
+    let mut got = Vec::new();
+    while !done(&got) && Instant::now() < deadline {
+        if let Ok(m) = heard.recv_timeout(Duration::from_millis(50)) {
+            got.push(m);
+        }
+    }
+    // Anything still in flight.
+    std::thread::sleep(Duration::from_millis(200));
+    got.extend(heard.try_iter());
+    got
+}
+
+fn payloads(got: &[(String, Vec<u8>)]) -> Vec<String> {
+    got.iter()
+        .map(|(k, p)| format!("{k}={}", String::from_utf8_lossy(p)))
+        .collect()
+}
+
+#[test]
+fn a_robot_cannot_publish_what_another_robot_or_a_service_publishes() {
+    let _turn = ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
+    let pki = Pki::new(&["robot-0", "robot-1", POLICY_SERVER, CAPTURE_BRIDGE]);
+    let hub = tls_port();
+    let peer = |id: &str| {
+        open_session(&endpoints(
+            &["tls/127.0.0.1:0".into()],
+            std::slice::from_ref(&hub),
+            pki.security(id),
+        ))
+        .unwrap()
+    };
+    let server = open_session(&endpoints(
+        std::slice::from_ref(&hub),
+        &[],
+        pki.security(POLICY_SERVER),
+    ))
+    .unwrap();
+    let robot0 = peer("robot-0");
+    let robot1 = peer("robot-1");
+    let capture = peer(CAPTURE_BRIDGE);
+    for (s, what) in [
+        (&server, "server"),
+        (&robot0, "robot-0"),
+        (&robot1, "robot-1"),
+    ] {
+        wait_peers(s, 3, what);
+    }
+    let (robot0_heard, _a) = listen(&robot0, &key("**"));
+    let (server_heard, _b) = listen(&server, &key("robot/*/obs"));
+    std::thread::sleep(Duration::from_millis(300)); // the subscriptions reach every peer
+
+    // robot-1 forges what only the policy server, the capture bridge and robot-0 may send,
+    // then sends what it may: its own status and observation, behind the forgeries on the
+    // same links.
+    put(&robot1, "robot/robot-0/action", b"forged");
+    put(&robot1, "mocap/robot-0/pose", b"forged");
+    put(&robot1, "robot/robot-0/obs", b"forged");
+    put(&robot1, "robot/robot-0/wheels", b"forged");
+    put(&robot1, "robot/robot-1/status", b"real");
+    put(&robot1, "robot/robot-1/obs", b"real");
+    // The capture bridge may not send actions either; the policy server no poses.
+    put(&capture, "robot/robot-0/action", b"forged");
+    put(&capture, "mocap/robot-0/pose", b"real");
+    put(&server, "mocap/robot-0/pose", b"forged");
+    put(&server, "robot/robot-0/action", b"real");
+    put(&robot0, "robot/robot-0/obs", b"real");
+
+    let robot0_got = collect_until(&robot0_heard, |got| {
+        got.iter().filter(|(_, p)| p == b"real").count() >= 5
+    });
+    let server_got = collect_until(&server_heard, |got| {
+        got.iter().filter(|(_, p)| p == b"real").count() >= 2
+    });
+    let mut robot0_real: Vec<String> = payloads(&robot0_got);
+    robot0_real.sort();
+    assert_eq!(
+        robot0_real,
+        [
+            key("mocap/robot-0/pose=real"),
+            key("robot/robot-0/action=real"),
+            key("robot/robot-0/obs=real"), // its own, delivered in its session
+            key("robot/robot-1/obs=real"),
+            key("robot/robot-1/status=real"),
+        ],
+        "robot-0 heard exactly the messages of their rightful senders"
+    );
+    let mut server_real = payloads(&server_got);
+    server_real.sort();
+    assert_eq!(
+        server_real,
+        [key("robot/robot-0/obs=real"), key("robot/robot-1/obs=real")],
+        "the policy server heard each robot's own observation only"
+    );
+    for s in [robot0, robot1, capture, server] {
+        s.close().wait().unwrap();
+    }
+}
+
+#[test]
+fn a_peer_without_a_certificate_of_the_swarm_gets_nothing_and_delivers_nothing() {
+    let _turn = ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
+    let pki = Pki::new(&["robot-0", POLICY_SERVER]);
+    // Another authority's certificate with the policy server's very name.
+    let stranger = Pki::new(&[POLICY_SERVER]);
+    let hub = tls_port();
+    let server = open_session(&endpoints(
+        std::slice::from_ref(&hub),
+        &[],
+        pki.security(POLICY_SERVER),
+    ))
+    .unwrap();
+    let robot0 = open_session(&endpoints(
+        &["tls/127.0.0.1:0".into()],
+        std::slice::from_ref(&hub),
+        pki.security("robot-0"),
+    ))
+    .unwrap();
+    wait_peers(&robot0, 1, "robot-0");
+
+    let plain_tcp = open_session(&endpoints(
+        &[],
+        &[hub.replacen("tls/", "tcp/", 1)],
+        ZenohSecurity::default(),
+    ))
+    .unwrap();
+    let wrong_authority = open_session(&endpoints(
+        &[],
+        std::slice::from_ref(&hub),
+        stranger.security(POLICY_SERVER),
+    ))
+    .unwrap();
+    // TLS that trusts the swarm's authority but shows no certificate of its own.
+    let mut no_client_cert = zenoh::Config::default();
+    for (k, v) in [
+        ("mode", "\"peer\"".to_owned()),
+        ("scouting/multicast/enabled", "false".to_owned()),
+        ("connect/endpoints", serde_json::to_string(&[&hub]).unwrap()),
+        (
+            "transport/link/tls/root_ca_certificate",
+            serde_json::to_string(&pki.dir.path().join("ca.pem")).unwrap(),
+        ),
+        (
+            "transport/link/tls/verify_name_on_connect",
+            "false".to_owned(),
+        ),
+    ] {
+        no_client_cert.insert_json5(k, &v).unwrap();
+    }
+    let no_client_cert = zenoh::open(no_client_cert).wait().unwrap();
+
+    let intruders = [plain_tcp, wrong_authority, no_client_cert];
+    let heard: Vec<_> = intruders.iter().map(|s| listen(s, "**")).collect();
+    let (robot0_heard, _r) = listen(&robot0, &key("robot/robot-0/action"));
+    std::thread::sleep(Duration::from_millis(500));
+    for intruder in &intruders {
+        put(intruder, "robot/robot-0/action", b"intruder");
+    }
+    for _ in 0..5 {
+        put(&server, "robot/robot-0/action", b"real");
+        std::thread::sleep(Duration::from_millis(100));
+    }
+    let got = collect_until(&robot0_heard, |got| got.len() >= 5);
+    assert!(
+        got.iter().all(|(_, p)| p == b"real") && got.len() == 5,
+        "robot-0 heard the policy server's five actions and nothing else: {:?}",
+        payloads(&got)
+    );
+    for (i, (intruder, (rx, _sub))) in intruders.iter().zip(&heard).enumerate() {
+        let peers = intruder.info().peers_zid().wait().count();
+        assert_eq!(peers, 0, "intruder {i} is connected to {peers} peers");
+        // Its own put reaches its own subscriber, nothing else does.
+        let got: Vec<_> = rx.try_iter().filter(|(_, p)| p != b"intruder").collect();
+        assert!(got.is_empty(), "intruder {i} heard {:?}", payloads(&got));
+    }
+    for s in intruders.into_iter().chain([robot0, server]) {
+        s.close().wait().unwrap();
+    }
+}
+
+#[test]
+fn a_message_over_the_size_cap_is_dropped_and_the_next_one_arrives() {
+    let _turn = ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
+    let pki = Pki::new(&["robot-0", POLICY_SERVER]);
+    let hub = tls_port();
+    let mut capped = pki.security("robot-0");
+    capped.max_message_bytes = Some(256 << 10);
+    let server = open_session(&endpoints(
+        std::slice::from_ref(&hub),
+        &[],
+        pki.security(POLICY_SERVER),
+    ))
+    .unwrap();
+    let robot0 = open_session(&endpoints(&[], std::slice::from_ref(&hub), capped)).unwrap();
+    wait_peers(&robot0, 1, "robot-0");
+    let (heard, _s) = listen(&robot0, &key("robot/robot-0/action"));
+    std::thread::sleep(Duration::from_millis(300));
+    let big = vec![b'x'; 1 << 20];
+    let under = vec![b'y'; 200 << 10];
+    put(&server, "robot/robot-0/action", &big);
+    put(&server, "robot/robot-0/action", &under);
+    put(&server, "robot/robot-0/action", b"small");
+    let got = collect_until(&heard, |got| got.iter().any(|(_, p)| p == b"small"));
+    let sizes: Vec<usize> = got.iter().map(|(_, p)| p.len()).collect();
+    assert_eq!(
+        sizes,
+        [200 << 10, 5],
+        "the 1 MiB message is dropped, the 200 KiB one under the 256 KiB cap and the small one arrive"
+    );
+    robot0.close().wait().unwrap();
+    server.close().wait().unwrap();
+}
+
+fn secret(dir: &Path, name: &str, text: &str) -> std::path::PathBuf {
+    let path = dir.join(name);
+    std::fs::write(&path, text).unwrap();
+    path
+}
+
+#[test]
+fn a_peer_with_a_wrong_password_is_kept_out() {
+    let _turn = ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
+    let dir = tempfile::tempdir().unwrap();
+    let users = secret(dir.path(), "users", "robot-0:s3cret\nrobot-1:other\n");
+    let hub = format!("tcp/127.0.0.1:{}", free_loopback_port().unwrap());
+    let server = open_session(&endpoints(
+        std::slice::from_ref(&hub),
+        &[],
+        ZenohSecurity {
+            users_file: Some(users),
+            ..ZenohSecurity::default()
+        },
+    ))
+    .unwrap();
+    let with = |user: &str, password: &str| ZenohSecurity {
+        user: Some(UserCredentials {
+            user: user.into(),
+            password_file: secret(dir.path(), &format!("{user}-{password}"), password),
+        }),
+        ..ZenohSecurity::default()
+    };
+    let good = open_session(&endpoints(
+        &[],
+        std::slice::from_ref(&hub),
+        with("robot-0", "s3cret"),
+    ))
+    .unwrap();
+    let wrong = open_session(&endpoints(
+        &[],
+        std::slice::from_ref(&hub),
+        with("robot-0", "guess"),
+    ))
+    .unwrap();
+    let none = open_session(&endpoints(
+        &[],
+        std::slice::from_ref(&hub),
+        ZenohSecurity::default(),
+    ))
+    .unwrap();
+    let (heard, _s) = listen(&server, &key("robot/*/obs"));
+    wait_peers(&good, 1, "the robot with the right password");
+    std::thread::sleep(Duration::from_millis(500));
+    for (s, tag) in [(&wrong, "wrong"), (&none, "none"), (&good, "good")] {
+        put(s, "robot/robot-0/obs", tag.as_bytes());
+    }
+    let got = collect_until(&heard, |got| got.iter().any(|(_, p)| p == b"good"));
+    assert_eq!(payloads(&got), [key("robot/robot-0/obs=good")]);
+    for (s, what) in [(&wrong, "wrong password"), (&none, "no credentials")] {
+        assert_eq!(s.info().peers_zid().wait().count(), 0, "{what} connected");
+    }
+    for s in [good, wrong, none, server] {
+        s.close().wait().unwrap();
+    }
+}
+
+#[test]
+fn the_locked_down_router_relays_only_what_the_acl_allows() {
+    let _turn = ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
+    let dir = tempfile::tempdir().unwrap();
+    let pki_dir = dir.path().join("pki");
+    let ids: Vec<String> = ["robot-0", "robot-1", POLICY_SERVER, "router"]
+        .map(String::from)
+        .into();
+    write_swarm_pki(&pki_dir, &ids, &["router".into()], 2).unwrap();
+    let acl = swarm_access_control(SWARM, &ids[..2]).unwrap();
+    std::fs::write(pki_dir.join("acl.json5"), acl.to_string()).unwrap();
+    // The router configuration `hcswarm zenoh-pki` writes, on loopback.
+    let hub = tls_port();
+    let config = router_config(&pki_dir.to_string_lossy(), &hub, acl);
+    let config = zenoh::Config::from_json5(&config.to_string()).unwrap();
+    let router = zenoh::open(config).wait().unwrap();
+
+    let security = |id: &str| ZenohSecurity {
+        tls: Some(TlsIdentity::in_dir(&pki_dir, id)),
+        access_control: Some(pki_dir.join("acl.json5")),
+        ..ZenohSecurity::default()
+    };
+    let client = |id: &str| {
+        let mut z = endpoints(&[], std::slice::from_ref(&hub), security(id));
+        z.mode = SessionMode::Client;
+        open_session(&z).unwrap()
+    };
+    let server = client(POLICY_SERVER);
+    let robot0 = client("robot-0");
+    let robot1 = client("robot-1");
+    for (s, what) in [
+        (&server, "server"),
+        (&robot0, "robot-0"),
+        (&robot1, "robot-1"),
+    ] {
+        wait_routers(s, what);
+    }
+    let (heard, _s) = listen(&robot0, &key("robot/robot-0/action"));
+    std::thread::sleep(Duration::from_millis(500));
+    put(&robot1, "robot/robot-0/action", b"forged");
+    put(&server, "robot/robot-0/action", b"real");
+    let got = collect_until(&heard, |got| got.iter().any(|(_, p)| p == b"real"));
+    assert_eq!(payloads(&got), [key("robot/robot-0/action=real")]);
+    for s in [robot0, robot1, server, router] {
+        s.close().wait().unwrap();
+    }
+}

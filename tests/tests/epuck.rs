@@ -6,7 +6,9 @@
 
 use hcswarm_adapters::PoseCounts;
 use hcswarm_adapters::SimNodeReport;
-use hcswarm_adapters::epuck::{EmulatorConfig, EpuckAdapter, EpuckConfig, EpuckEmulator};
+use hcswarm_adapters::epuck::{
+    EmulatorConfig, EpuckAdapter, EpuckConfig, EpuckEmulator, LinkConfig, LinkLoss,
+};
 use hcswarm_core::{PoseMsg, SimStateMsg, Task, WIRE_VERSION, WheelSpeeds, WireMessage, pose};
 use hcswarm_policy_server::{PolicyServer, ServerConfig};
 use hcswarm_runtime::{Runtime, RuntimeConfig, RuntimeReport};
@@ -28,6 +30,14 @@ type RobotRun = (RuntimeReport, u64, PoseCounts);
 /// adapter; `during` runs once the world ticks (with the emulator, a hub session to publish
 /// on, the newest simulator step and a flag set when the episode is over).
 fn run_emulated(
+    during: impl FnOnce(&EpuckEmulator, &zenoh::Session, &AtomicU32, Arc<AtomicBool>),
+) -> (SimNodeReport, Vec<RobotRun>) {
+    run_emulated_with(|_| {}, during)
+}
+
+/// [`run_emulated`] with the emulator's configuration adjusted first.
+fn run_emulated_with(
+    adjust: impl FnOnce(&mut EmulatorConfig),
     during: impl FnOnce(&EpuckEmulator, &zenoh::Session, &AtomicU32, Arc<AtomicBool>),
 ) -> (SimNodeReport, Vec<RobotRun>) {
     let port = free_loopback_port().unwrap();
@@ -68,6 +78,7 @@ fn run_emulated(
     let task = TaskConfig::new(Task::Rendezvous, 3);
     let mut emulator = EmulatorConfig::new(SWARM, task.clone(), 0, peer());
     emulator.seed = 11;
+    adjust(&mut emulator);
     let emulator = EpuckEmulator::start(emulator).unwrap();
 
     let stop = Arc::new(AtomicBool::new(false));
@@ -202,4 +213,94 @@ fn robots_never_drive_on_forged_broken_or_stale_poses() {
         r1.sense_failures >= 5,
         "robot-1 was held without a fix: {r1:?}"
     );
+}
+
+/// How long until `done` holds, sampling every 2 ms, or `None` after `limit`.
+fn time_until(limit: Duration, done: impl Fn() -> bool) -> Option<Duration> {
+    let start = Instant::now();
+    while start.elapsed() < limit {
+        if done() {
+            return Some(start.elapsed());
+        }
+        std::thread::sleep(Duration::from_millis(2));
+    }
+    None
+}
+
+#[test]
+fn robots_stop_within_the_stated_bound_on_half_open_and_slow_links() {
+    // Firmware with a 250 ms command watchdog (the stock one has none: docs/runtime.md).
+    // Half-open: robot-0's link stalls (nothing read or answered, the connection open) for
+    // 1.5 s: the robot must stop within the watchdog, stay stopped, and drive again after.
+    // Slow: every link delivers commands 400 ms late: the host sees the latency pass
+    // `max_latency` (200 ms) at its next tick and sends stops, which arrive one delay later,
+    // so every robot must stop within max_latency + two control periods (the first late
+    // command goes out up to a period after the onset, the host sees it late at a tick) +
+    // the delay, and stay stopped (the
+    // last motion commands sent before the host noticed still arrive, one delay late).
+    let watchdog = Duration::from_millis(250);
+    let delay = Duration::from_millis(400);
+    let max_latency = LinkConfig::new("-").max_latency;
+    let period = Duration::from_millis(100);
+    let mut half_open = None;
+    let mut moved_while_stalled = 0;
+    let mut resumed = None;
+    let mut last_moved = None;
+    let (_, robots) = run_emulated_with(
+        |config| config.link_loss = LinkLoss::Watchdog(watchdog),
+        |emulator, _, _, _| {
+            let moving = |i: usize| emulator.wheels(i) != WheelSpeeds::STOP;
+            assert!(
+                time_until(Duration::from_secs(5), || moving(0)).is_some(),
+                "robot-0 never drove"
+            );
+            let stall = Duration::from_millis(1500);
+            emulator.stall_link(0, stall);
+            let stalled = Instant::now();
+            half_open = time_until(Duration::from_secs(2), || !moving(0));
+            while stalled.elapsed() < stall - Duration::from_millis(50) {
+                moved_while_stalled += usize::from(moving(0));
+                std::thread::sleep(Duration::from_millis(5));
+            }
+            resumed = time_until(Duration::from_secs(5), || moving(0));
+
+            assert!(
+                time_until(Duration::from_secs(5), || (0..3).any(moving)).is_some(),
+                "no robot drove after the stall"
+            );
+            emulator.slow_links(delay);
+            let slowed = Instant::now();
+            // The motion commands sent before the host noticed still arrive, late; the
+            // last of them is followed by the host's stops.
+            while slowed.elapsed() < Duration::from_millis(1500) {
+                if (0..3).any(moving) {
+                    last_moved = Some(slowed.elapsed());
+                }
+                std::thread::sleep(Duration::from_millis(2));
+            }
+            emulator.slow_links(Duration::ZERO);
+        },
+    );
+    eprintln!(
+        "half-open: stopped after {half_open:?}, resumed {resumed:?} after the stall; slow link: last moved {last_moved:?} after the onset"
+    );
+    let half_open = half_open.expect("robot-0 stopped on its half-open link");
+    assert!(
+        half_open <= watchdog + Duration::from_millis(50),
+        "half-open stop after {half_open:?} (watchdog {watchdog:?})"
+    );
+    assert_eq!(
+        moved_while_stalled, 0,
+        "robot-0 moved while its link was stalled"
+    );
+    assert!(resumed.is_some(), "robot-0 drove again after the stall");
+    let last_moved = last_moved.expect("the robots were driving when the links slowed");
+    let bound = max_latency + 2 * period + delay + Duration::from_millis(100);
+    assert!(
+        last_moved <= bound,
+        "a robot moved {last_moved:?} after the links slowed, bound {bound:?}"
+    );
+    for (r, _, _) in &robots {
+        assert!(r.sense_failures > 0, "the host saw the slow link: {r:?}");
+    }
 }

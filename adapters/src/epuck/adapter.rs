@@ -128,7 +128,7 @@ impl RobotAdapter for EpuckAdapter {
             // Behind by more than a tick: restart the clock rather than run ticks back to back.
             self.next_tick = now + self.period;
         }
-        if let Some(reason) = self.link.down() {
+        if let Some(reason) = self.link.down().or_else(|| self.link.too_slow()) {
             return Err(AdapterError::LinkLost(reason));
         }
         let mut tracks = self.board.tracks();

@@ -61,6 +61,9 @@ pub enum LinkLoss {
     /// applies each command's speeds and blocks reading the next one, with no timeout
     /// (docs/runtime.md, "What the E-puck2 does with a silent or closed client").
     KeepsLastSpeeds,
+    /// The robot stops when its client goes away or no command arrived for this long (a
+    /// firmware with a command watchdog, as the stock one has not).
+    Watchdog(Duration),
 }
 
 impl EmulatorConfig {
@@ -98,6 +101,8 @@ struct Firmware {
     client: Option<TcpStream>,
     /// A client sent a first command.
     commanded: bool,
+    /// When the last command took effect.
+    last_command: Option<Instant>,
 }
 
 struct Shared {
@@ -106,6 +111,11 @@ struct Shared {
     refuse_until: Mutex<Option<Instant>>,
     /// Per robot: until then its poses are not published (a body the capture system lost).
     hidden_until: Mutex<Vec<Option<Instant>>>,
+    /// Per robot: until then its link is half-open (nothing read, nothing answered, new
+    /// connections refused).
+    stalled_until: Mutex<Vec<Option<Instant>>>,
+    /// How long after arriving a command takes effect and is answered (a slow link).
+    delay: Mutex<Duration>,
     bad_bytes: AtomicU64,
     stop: AtomicBool,
     link_loss: LinkLoss,
@@ -114,18 +124,27 @@ struct Shared {
 impl Shared {
     /// What robot `fw` drives at now, with or without a client.
     fn applied(&self, fw: &Firmware) -> WheelSpeeds {
-        if fw.client.is_some() || self.link_loss == LinkLoss::KeepsLastSpeeds {
-            fw.wheels
-        } else {
-            WheelSpeeds::STOP
+        match self.link_loss {
+            LinkLoss::KeepsLastSpeeds => fw.wheels,
+            LinkLoss::Stops if fw.client.is_some() => fw.wheels,
+            LinkLoss::Watchdog(limit)
+                if fw.client.is_some() && fw.last_command.is_some_and(|t| t.elapsed() <= limit) =>
+            {
+                fw.wheels
+            }
+            _ => WheelSpeeds::STOP,
         }
     }
 
     /// The client went away: the robot stops, unless it keeps its last speeds.
     fn client_gone(&self, fw: &mut Firmware) {
-        if self.link_loss == LinkLoss::Stops {
+        if self.link_loss != LinkLoss::KeepsLastSpeeds {
             fw.wheels = WheelSpeeds::STOP;
         }
+    }
+
+    fn stalled(&self, i: usize) -> bool {
+        self.stalled_until.lock().expect("emulator lock")[i].is_some_and(|t| Instant::now() < t)
     }
 }
 
@@ -165,6 +184,8 @@ impl EpuckEmulator {
             link_loss: config.link_loss,
             refuse_until: Mutex::new(None),
             hidden_until: Mutex::new(vec![None; n]),
+            stalled_until: Mutex::new(vec![None; n]),
+            delay: Mutex::new(Duration::ZERO),
         });
         let mut addresses = Vec::with_capacity(n);
         let mut threads = Vec::with_capacity(n);
@@ -213,6 +234,20 @@ impl EpuckEmulator {
     pub fn cut_links(&self, outage: Duration) {
         *self.shared.refuse_until.lock().expect("emulator lock") = Some(Instant::now() + outage);
         self.drop_links();
+    }
+
+    /// Makes robot `robot`'s link half-open for `outage`: its firmware reads none of the
+    /// host's commands and answers none, the connection stays open (the host's writes pile
+    /// up in the socket), new connections are refused; afterwards it reads what piled up.
+    pub fn stall_link(&self, robot: usize, outage: Duration) {
+        self.shared.stalled_until.lock().expect("emulator lock")[robot] =
+            Some(Instant::now() + outage);
+    }
+
+    /// Makes every robot's link slow: a command takes effect, and is answered, `delay` after
+    /// it arrived (`Duration::ZERO`: a good link again).
+    pub fn slow_links(&self, delay: Duration) {
+        *self.shared.delay.lock().expect("emulator lock") = delay;
     }
 
     /// Stops publishing robot `robot`'s poses for `outage`, as a capture system that lost
@@ -279,11 +314,12 @@ fn accept(i: usize, listener: &TcpListener, shared: &Arc<Shared>) {
     while !shared.stop.load(Ordering::Relaxed) {
         match listener.accept() {
             Ok((stream, _)) => {
-                let refusing = shared
-                    .refuse_until
-                    .lock()
-                    .expect("emulator lock")
-                    .is_some_and(|until| Instant::now() < until);
+                let refusing = shared.stalled(i)
+                    || shared
+                        .refuse_until
+                        .lock()
+                        .expect("emulator lock")
+                        .is_some_and(|until| Instant::now() < until);
                 if refusing {
                     let _ = stream.shutdown(Shutdown::Both);
                     continue;
@@ -309,7 +345,7 @@ fn serve(i: usize, stream: TcpStream, shared: &Shared) {
         return;
     };
     let _ = stream.set_nodelay(true);
-    let _ = stream.set_read_timeout(Some(Duration::from_millis(50)));
+    let _ = stream.set_read_timeout(Some(Duration::from_millis(5)));
     {
         let mut fw = shared.robots[i].lock().expect("firmware lock");
         if let Some(old) = fw.client.replace(writer) {
@@ -320,7 +356,16 @@ fn serve(i: usize, stream: TcpStream, shared: &Shared) {
     let mut stream = stream;
     let mut pending: Vec<u8> = Vec::with_capacity(2 * COMMAND_SIZE);
     let mut buffer = [0u8; 1024];
+    // Commands read but not yet in effect (a slow link), with their arrival.
+    let mut in_flight: std::collections::VecDeque<(Instant, Command)> = Default::default();
     while !shared.stop.load(Ordering::Relaxed) {
+        if shared.stalled(i) {
+            std::thread::sleep(Duration::from_millis(5));
+            continue;
+        }
+        if apply_due(i, &mut in_flight, shared).is_err() {
+            return;
+        }
         match stream.read(&mut buffer) {
             Ok(0) => break,
             Ok(n) => pending.extend_from_slice(&buffer[..n]),
@@ -343,13 +388,34 @@ fn serve(i: usize, stream: TcpStream, shared: &Shared) {
             let bytes: [u8; COMMAND_SIZE] = pending[..COMMAND_SIZE].try_into().expect("sized");
             pending.drain(..COMMAND_SIZE);
             let command = Command::decode(&bytes).expect("starts with the header");
-            if reply(i, &command, shared).is_err() {
-                return;
-            }
+            in_flight.push_back((Instant::now(), command));
+        }
+        if apply_due(i, &mut in_flight, shared).is_err() {
+            return;
         }
     }
     let mut fw = shared.robots[i].lock().expect("firmware lock");
     shared.client_gone(&mut fw);
+}
+
+/// Applies, in order, the commands whose link delay has passed.
+fn apply_due(
+    i: usize,
+    in_flight: &mut std::collections::VecDeque<(Instant, Command)>,
+    shared: &Shared,
+) -> std::io::Result<()> {
+    if shared.stalled(i) {
+        return Ok(());
+    }
+    let delay = *shared.delay.lock().expect("emulator lock");
+    while in_flight
+        .front()
+        .is_some_and(|(arrived, _)| arrived.elapsed() >= delay)
+    {
+        let (_, command) = in_flight.pop_front().expect("a command in flight");
+        reply(i, &command, shared)?;
+    }
+    Ok(())
 }
 
 /// Applies a command and answers it.
@@ -362,6 +428,7 @@ fn reply(i: usize, command: &Command, shared: &Shared) -> std::io::Result<()> {
         right: f32::from(command.right).clamp(-limit, limit),
     };
     fw.commanded = true;
+    fw.last_command = Some(Instant::now());
     let mut out = Vec::new();
     if command.request & REQUEST_SENSORS != 0 {
         out.push(SENSORS_ID);
@@ -637,6 +704,66 @@ mod tests {
             assert_eq!(emu.wheels(0).left == 400.0, keeps, "{link_loss:?}");
             drop(client);
         }
+    }
+
+    #[test]
+    fn on_a_half_open_link_only_a_watchdog_stops_the_robot_and_the_host_sees_it_late() {
+        // The connection stays open but the firmware reads and answers nothing for 600 ms.
+        for (link_loss, keeps) in [
+            (LinkLoss::KeepsLastSpeeds, true),
+            (LinkLoss::Stops, true),
+            (LinkLoss::Watchdog(Duration::from_millis(100)), false),
+        ] {
+            let port = free_loopback_port().unwrap();
+            let zenoh = ZenohEndpoints::new(&[format!("tcp/127.0.0.1:{port}")], &[]);
+            let mut config =
+                EmulatorConfig::new("emu", TaskConfig::new(Task::Rendezvous, 1), 0, zenoh);
+            config.link_loss = link_loss;
+            let emu = EpuckEmulator::start(config).unwrap();
+            let link = EpuckLink::start(LinkConfig::new(&emu.addresses()[0].to_string()));
+            wait_for("the link", || link.down().is_none());
+            link.send(&Command::drive(400, 400)).unwrap();
+            wait_for("the command", || emu.wheels(0).left == 400.0);
+            assert_eq!(link.too_slow(), None, "{link_loss:?}");
+            emu.stall_link(0, Duration::from_millis(600));
+            // The host sends a stop every 50 ms, as a runtime's ticks would.
+            for _ in 0..6 {
+                link.send(&Command::drive(0, 0)).unwrap();
+                std::thread::sleep(Duration::from_millis(50));
+            }
+            assert_eq!(emu.wheels(0).left == 400.0, keeps, "{link_loss:?}");
+            assert!(
+                link.too_slow().is_some_and(|r| r.contains("late")),
+                "{link_loss:?}: {:?}",
+                link.latency()
+            );
+            // Afterwards the stops that piled up arrive, and the link is quick again.
+            wait_for("the stop", || emu.wheels(0) == WheelSpeeds::STOP);
+            wait_for("a quick link", || {
+                let _ = link.send(&Command::drive(0, 0));
+                link.too_slow().is_none()
+            });
+        }
+    }
+
+    #[test]
+    fn a_slow_link_delays_every_command_and_the_host_measures_it() {
+        let port = free_loopback_port().unwrap();
+        let zenoh = ZenohEndpoints::new(&[format!("tcp/127.0.0.1:{port}")], &[]);
+        let config = EmulatorConfig::new("emu", TaskConfig::new(Task::Rendezvous, 1), 0, zenoh);
+        let emu = EpuckEmulator::start(config).unwrap();
+        let link = EpuckLink::start(LinkConfig::new(&emu.addresses()[0].to_string()));
+        wait_for("the link", || link.down().is_none());
+        emu.slow_links(Duration::from_millis(300));
+        let sent = Instant::now();
+        link.send(&Command::drive(300, 300)).unwrap();
+        wait_for("the command", || emu.wheels(0).left == 300.0);
+        let took = sent.elapsed();
+        assert!(took >= Duration::from_millis(300), "applied after {took:?}");
+        wait_for("the answer", || {
+            link.latency() >= Duration::from_millis(300)
+        });
+        assert!(link.too_slow().is_some());
     }
 
     #[test]

@@ -8,6 +8,11 @@
 //! is parsed whatever the TCP segmentation. The link counts as down when the socket fails,
 //! when the robot sends a byte that starts no packet (the stream is out of step: the link
 //! is dropped and reopened), or when nothing arrived for [`LinkConfig::silence_timeout`].
+//!
+//! The firmware answers every command with one packet, so the link also knows how late the
+//! robot is: [`EpuckLink::too_slow`] says so when a command went unanswered, or was answered,
+//! later than [`LinkConfig::max_latency`] (a slow or half-open Wi-Fi); the connection stays
+//! open so the stop the runtime then sends still goes out.
 
 use super::protocol::{Command, PacketReader, RobotPacket, SensorPacket};
 use std::io::{ErrorKind, Read, Write};
@@ -30,10 +35,12 @@ pub struct LinkConfig {
     pub connect_timeout: Duration,
     /// No packet for this long while commands go out: the link is down.
     pub silence_timeout: Duration,
+    /// A command unanswered, or answered, after this long: the link is too slow to drive on.
+    pub max_latency: Duration,
 }
 
 impl LinkConfig {
-    /// Backoff 50 ms to 2 s, 1 s to connect, down after 1 s of silence.
+    /// Backoff 50 ms to 2 s, 1 s to connect, down after 1 s of silence, too slow from 200 ms.
     pub fn new(address: &str) -> Self {
         Self {
             address: address.to_owned(),
@@ -41,6 +48,7 @@ impl LinkConfig {
             backoff_max: Duration::from_secs(2),
             connect_timeout: Duration::from_secs(1),
             silence_timeout: Duration::from_secs(1),
+            max_latency: Duration::from_millis(200),
         }
     }
 }
@@ -50,6 +58,9 @@ struct Shared {
     stream: Mutex<Option<TcpStream>>,
     sensors: Mutex<Option<(SensorPacket, Instant)>>,
     last_packet: Mutex<Option<Instant>>,
+    /// When each command not yet answered on this connection went out, oldest first, and
+    /// the latest round trip measured.
+    unanswered: Mutex<(std::collections::VecDeque<Instant>, Duration)>,
     down_reason: Mutex<String>,
     connections: AtomicU64,
     bad_bytes: AtomicU64,
@@ -111,6 +122,13 @@ impl EpuckLink {
         let Some(stream) = guard.as_mut() else {
             return Err(self.shared.down_reason.lock().expect("link lock").clone());
         };
+        // Noted before it goes out: the answer may be read before this thread runs again.
+        {
+            let mut unanswered = self.shared.unanswered.lock().expect("link lock");
+            if unanswered.0.len() < MAX_UNANSWERED {
+                unanswered.0.push_back(Instant::now());
+            }
+        }
         if let Err(e) = stream.write_all(&command.encode()) {
             drop(guard);
             let reason = format!("sending to {}: {e}", self.config.address);
@@ -118,6 +136,31 @@ impl EpuckLink {
             return Err(reason);
         }
         Ok(())
+    }
+
+    /// How late the robot is: the age of the oldest unanswered command, or the latest round
+    /// trip if longer.
+    pub fn latency(&self) -> Duration {
+        let unanswered = self.shared.unanswered.lock().expect("link lock");
+        let waiting = unanswered
+            .0
+            .front()
+            .map_or(Duration::ZERO, |sent| sent.elapsed());
+        waiting.max(unanswered.1)
+    }
+
+    /// Why the link is too slow to drive on (its latency over [`LinkConfig::max_latency`]),
+    /// or `None`. The connection stays open: commands still go out.
+    pub fn too_slow(&self) -> Option<String> {
+        let latency = self.latency();
+        (latency > self.config.max_latency).then(|| {
+            format!(
+                "{} answers {} ms late (limit {} ms)",
+                self.config.address,
+                latency.as_millis(),
+                self.config.max_latency.as_millis()
+            )
+        })
     }
 
     /// The newest sensor packet and when it arrived.
@@ -147,6 +190,9 @@ impl Drop for EpuckLink {
         }
     }
 }
+
+/// Commands remembered while unanswered; more than a link ever has in flight when it works.
+const MAX_UNANSWERED: usize = 256;
 
 fn resolve(address: &str) -> Result<SocketAddr, String> {
     address
@@ -186,6 +232,12 @@ fn serve(config: &LinkConfig, shared: &Shared, mut stream: TcpStream) -> Result<
     stream
         .set_read_timeout(Some(Duration::from_millis(50)))
         .map_err(io)?;
+    // A send never blocks a tick for long, even on a link whose buffers are full.
+    stream
+        .set_write_timeout(Some(Duration::from_millis(20)))
+        .map_err(io)?;
+    *shared.unanswered.lock().expect("link lock") =
+        (std::iter::once(Instant::now()).collect(), Duration::ZERO);
     stream
         .write_all(&Command::drive(0, 0).encode())
         .map_err(io)?;
@@ -222,6 +274,12 @@ fn serve(config: &LinkConfig, shared: &Shared, mut stream: TcpStream) -> Result<
                 Ok(Some(packet)) => {
                     let now = Instant::now();
                     *shared.last_packet.lock().expect("link lock") = Some(now);
+                    {
+                        let mut unanswered = shared.unanswered.lock().expect("link lock");
+                        if let Some(sent) = unanswered.0.pop_front() {
+                            unanswered.1 = now - sent;
+                        }
+                    }
                     if let Some(w) = writer.take() {
                         *shared.stream.lock().expect("link lock") = Some(w);
                         shared.connections.fetch_add(1, Ordering::Relaxed);

@@ -33,8 +33,12 @@ pub struct EpuckEmulatorArgs {
     pub episodes: u64,
     /// Robots keep their last wheel speeds when their client goes away, as the E-puck2's
     /// firmware does [default: they stop].
-    #[arg(long)]
+    #[arg(long, conflicts_with = "watchdog_ms")]
     pub keep_last_speeds: bool,
+    /// Robots stop when no command arrived for this long, ms (a firmware with a command
+    /// watchdog, which the stock one lacks).
+    #[arg(long)]
+    pub watchdog_ms: Option<u64>,
     /// Longest wait for every robot's first command, s.
     #[arg(long, default_value_t = 60)]
     pub ready_timeout_s: u64,
@@ -57,6 +61,9 @@ pub fn run(args: EpuckEmulatorArgs) -> Result<()> {
     config.ready_timeout = Duration::from_secs(args.ready_timeout_s);
     if args.keep_last_speeds {
         config.link_loss = LinkLoss::KeepsLastSpeeds;
+    }
+    if let Some(ms) = args.watchdog_ms {
+        config.link_loss = LinkLoss::Watchdog(Duration::from_millis(ms));
     }
     let emulator = EpuckEmulator::start(config).context("starting the emulator")?;
     for (i, addr) in emulator.addresses().iter().enumerate() {

@@ -101,8 +101,9 @@ struct Firmware {
     client: Option<TcpStream>,
     /// A client sent a first command.
     commanded: bool,
-    /// When the last command took effect.
+    /// When the last command took effect, and when it had reached the robot's socket.
     last_command: Option<Instant>,
+    arrived: Option<Instant>,
 }
 
 struct Shared {
@@ -263,6 +264,13 @@ impl EpuckEmulator {
         self.shared.applied(&fw)
     }
 
+    /// How long ago the command robot `robot` drives on reached it (its link delay
+    /// included), or `None` before its first command.
+    pub fn command_age(&self, robot: usize) -> Option<Duration> {
+        let fw = self.shared.robots[robot].lock().expect("firmware lock");
+        fw.arrived.map(|t| t.elapsed())
+    }
+
     /// Bytes received that started no command.
     pub fn bad_bytes(&self) -> u64 {
         self.shared.bad_bytes.load(Ordering::Relaxed)
@@ -412,14 +420,14 @@ fn apply_due(
         .front()
         .is_some_and(|(arrived, _)| arrived.elapsed() >= delay)
     {
-        let (_, command) = in_flight.pop_front().expect("a command in flight");
-        reply(i, &command, shared)?;
+        let (arrived, command) = in_flight.pop_front().expect("a command in flight");
+        reply(i, &command, arrived, shared)?;
     }
     Ok(())
 }
 
-/// Applies a command and answers it.
-fn reply(i: usize, command: &Command, shared: &Shared) -> std::io::Result<()> {
+/// Applies a command that reached the robot at `arrived`, and answers it.
+fn reply(i: usize, command: &Command, arrived: Instant, shared: &Shared) -> std::io::Result<()> {
     let mut fw = shared.robots[i].lock().expect("firmware lock");
     // `Command::encode` clamps to the firmware's limit; a raw client may not.
     let limit = f32::from(super::protocol::FIRMWARE_SPEED_LIMIT);
@@ -429,6 +437,7 @@ fn reply(i: usize, command: &Command, shared: &Shared) -> std::io::Result<()> {
     };
     fw.commanded = true;
     fw.last_command = Some(Instant::now());
+    fw.arrived = Some(arrived);
     let mut out = Vec::new();
     if command.request & REQUEST_SENSORS != 0 {
         out.push(SENSORS_ID);

@@ -3,10 +3,12 @@
 //! 10 and 100 Hz from a client in another process (this binary again), beside a raw Zenoh
 //! ping-pong between the same two processes in the same run (an echo on its own session in
 //! the server's process, answering from a thread of its own as the server answers from its
-//! worker); and the swap time from upload to active.
+//! worker); the swap time from upload to active; and a 50 Hz robot's round trip with and
+//! without another robot flooding the server from its own link, in the same run.
 //!
 //! Run with: `cargo bench -p hcswarm-policy-server --bench serving`
-//! (`HCSWARM_BENCH_SAMPLES` sets the round trips per rate, default 1000).
+//! (`HCSWARM_BENCH_SAMPLES` sets the round trips per rate, default 1000;
+//! `HCSWARM_BENCH_ONLY=flood` runs the flood figures alone).
 
 use hcswarm_bundle::fixtures::{FixtureSpec, write_fixture_bundle};
 use hcswarm_bundle::read_bundle;
@@ -319,6 +321,109 @@ async fn client(endpoint: &str) {
     }
 }
 
+/// A calm robot's round trips at 50 Hz, without and then with a robot publishing
+/// observations at 100x that rate from its own link.
+async fn flood_figures(dir: &std::path::Path) {
+    let bundle_dir = dir.join("flooded");
+    write_fixture_bundle(
+        &bundle_dir,
+        &FixtureSpec::hcmarl("flooded", "1", Task::Rendezvous, 3),
+    )
+    .unwrap();
+    let endpoint = format!("tcp/127.0.0.1:{}", free_loopback_port().unwrap());
+    let mut config = ServerConfig::new("flood", dir.join("flood-repo"), "t");
+    config.initial_bundle = Some(bundle_dir);
+    config.admin_addr = "127.0.0.1:0".parse().unwrap();
+    config.zenoh = ZenohEndpoints::new(std::slice::from_ref(&endpoint), &[]);
+    let server = PolicyServer::start(config).await.unwrap();
+    let open = || {
+        zenoh::open(
+            zenoh_config(&ZenohEndpoints::new(&[], std::slice::from_ref(&endpoint))).unwrap(),
+        )
+    };
+    let calm = open().await.unwrap();
+    let (tx, mut actions) = tokio::sync::mpsc::unbounded_channel();
+    let _answers = calm
+        .declare_subscriber("hcswarm/flood/robot/calm/action")
+        .callback(move |s| {
+            let _ = tx.send((
+                Instant::now(),
+                ActionMsg::from_bytes(&s.payload().to_bytes()).unwrap(),
+            ));
+        })
+        .await
+        .unwrap();
+    tokio::time::sleep(Duration::from_millis(500)).await;
+    let n = (samples() / 2).max(100) as u64;
+    let mut phase = async |first: u64| {
+        let (mut times, mut missed) = (Vec::new(), 0);
+        for seq in first..first + n {
+            let mut msg = observation(seq);
+            msg.robot = "calm".into();
+            let sent = Instant::now();
+            calm.put("hcswarm/flood/robot/calm/obs", msg.to_bytes())
+                .await
+                .unwrap();
+            let answered = loop {
+                match tokio::time::timeout(Duration::from_millis(50), actions.recv()).await {
+                    Ok(Some((at, a))) if a.seq == seq => break Some(at),
+                    Ok(Some(_)) => continue,
+                    _ => break None,
+                }
+            };
+            match answered {
+                Some(at) => times.push(at - sent),
+                None => missed += 1,
+            }
+            tokio::time::sleep(Duration::from_millis(20).saturating_sub(sent.elapsed())).await;
+        }
+        times.sort();
+        (times, missed)
+    };
+    let (quiet, quiet_missed) = phase(0).await;
+    let flooder = open().await.unwrap();
+    let publisher = flooder.clone();
+    // 100x the calm robot's rate: 5000 observations a second, five every millisecond.
+    let flooding = tokio::spawn(async move {
+        let mut seq = 0u64;
+        let mut tick = tokio::time::interval(Duration::from_millis(1));
+        loop {
+            tick.tick().await;
+            for _ in 0..5 {
+                let mut msg = observation(seq);
+                msg.robot = "flood".into();
+                let _ = publisher
+                    .put("hcswarm/flood/robot/flood/obs", msg.to_bytes())
+                    .await;
+                seq += 1;
+            }
+        }
+    });
+    tokio::time::sleep(Duration::from_millis(200)).await;
+    let (flooded, flooded_missed) = phase(n).await;
+    flooding.abort();
+    let _ = flooder.close().await;
+    let _ = calm.close().await;
+    server.shutdown().await;
+    println!("\n| 50 Hz robot, round trip | p50 (us) | p99 (us) | missed (of {n}) |");
+    println!("|---|---|---|---|");
+    println!(
+        "| alone | {:.0} | {:.0} | {quiet_missed} |",
+        percentile(&quiet, 0.5),
+        percentile(&quiet, 0.99)
+    );
+    println!(
+        "| beside a robot at 100x its rate | {:.0} | {:.0} | {flooded_missed} |",
+        percentile(&flooded, 0.5),
+        percentile(&flooded, 0.99)
+    );
+    println!(
+        "flood / alone: p50 {:.2}x, p99 {:.2}x",
+        percentile(&flooded, 0.5) / percentile(&quiet, 0.5),
+        percentile(&flooded, 0.99) / percentile(&quiet, 0.99)
+    );
+}
+
 fn main() {
     let runtime = tokio::runtime::Runtime::new().unwrap();
     if let Ok(endpoint) = std::env::var(CHILD_ENV) {
@@ -326,6 +431,13 @@ fn main() {
         return;
     }
     let dir = tempfile::tempdir().unwrap();
-    engine_figures(dir.path());
+    if std::env::var("HCSWARM_BENCH_ONLY").as_deref() != Ok("flood") {
+        engine_figures(dir.path());
+    }
+    if std::env::var("HCSWARM_BENCH_ONLY").as_deref() == Ok("flood") {
+        runtime.block_on(flood_figures(dir.path()));
+        return;
+    }
     runtime.block_on(zenoh_figures(dir.path()));
+    runtime.block_on(flood_figures(dir.path()));
 }

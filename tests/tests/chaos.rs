@@ -567,6 +567,7 @@ pub fn soak(config: &SoakConfig) -> SoakReport {
 
 #[test]
 fn a_short_chaos_soak_has_no_collision_and_no_robot_drives_on_a_stale_command() {
+    let _turn = crate::timed_stack_turn();
     let report = soak(&SoakConfig {
         duration: Duration::from_secs(40),
         seed: 7,

@@ -229,6 +229,7 @@ fn time_until(limit: Duration, done: impl Fn() -> bool) -> Option<Duration> {
 
 #[test]
 fn robots_stop_within_the_stated_bound_on_half_open_and_slow_links() {
+    let _turn = crate::timed_stack_turn();
     // Firmware with a 250 ms command watchdog (the stock one has none: docs/runtime.md).
     // Half-open: robot-0's link stalls (nothing read or answered, the connection open) for
     // 1.5 s: the robot must stop within the watchdog, stay stopped, and drive again after.

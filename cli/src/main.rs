@@ -57,7 +57,12 @@ static ALLOCATOR: mimalloc::MiMalloc = mimalloc::MiMalloc;
 
 fn main() -> ExitCode {
     let cli = Cli::parse();
-    let filter = std::env::var("RUST_LOG").unwrap_or_else(|_| cli.log.clone());
+    let mut filter = std::env::var("RUST_LOG").unwrap_or_else(|_| cli.log.clone());
+    // Zenoh warns on every TLS connection that it skips the server-name check, which hcswarm
+    // turns off on purpose (identities are certificate names, docs/runtime.md); unless asked.
+    if !filter.contains("zenoh_link_tls") {
+        filter.push_str(",zenoh_link_tls::utils=error");
+    }
     tracing_subscriber::fmt()
         .with_env_filter(tracing_subscriber::EnvFilter::new(filter))
         .with_writer(std::io::stderr)

@@ -9,8 +9,9 @@ use std::process::ExitCode;
 #[derive(Parser)]
 #[command(name = "hcswarm", version, propagate_version = true)]
 struct Cli {
-    /// Log filter in `tracing` syntax (also read from RUST_LOG).
-    #[arg(long, global = true, default_value = "info")]
+    /// Log filter in `tracing` syntax (also read from RUST_LOG): by default hcswarm's own
+    /// progress, and only warnings and errors of its dependencies (Zenoh, tract, burn).
+    #[arg(long, global = true, default_value = "warn,hcswarm=info")]
     log: String,
     #[command(subcommand)]
     command: Command,

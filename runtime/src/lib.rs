@@ -334,6 +334,11 @@ impl Runtime {
             }
         }
         robot.stop();
+        // A last status with the whole run's figures, for whoever watches.
+        self.publish_status(
+            &Some("stopped: the runtime is shutting down".into()),
+            robot.dropped(),
+        );
         self.report.dropped = self.dropped_actions.load(Ordering::Relaxed) + robot.dropped();
         Ok(self.report.clone())
     }

@@ -55,6 +55,8 @@ pub struct SoakReport {
     pub longest_stop_after_fault: Duration,
     pub rss_start_kib: u64,
     pub rss_end_kib: u64,
+    /// Resident memory once the stack is up, then after each further tenth of the run.
+    pub rss_timeline_kib: Vec<(Duration, u64)>,
 }
 
 impl SoakReport {
@@ -93,12 +95,21 @@ impl SoakReport {
             format!("{} ms", self.longest_stop_after_fault.as_millis()),
         );
         row(
-            "resident memory, start / end",
+            "resident memory, process start / end",
             format!(
                 "{} / {} MiB",
                 self.rss_start_kib / 1024,
                 self.rss_end_kib / 1024
             ),
+        );
+        let timeline: Vec<String> = self
+            .rss_timeline_kib
+            .iter()
+            .map(|(t, kib)| format!("{:.0} s: {} MiB", t.as_secs_f64(), kib / 1024))
+            .collect();
+        row(
+            "resident memory, stack up and then each tenth",
+            timeline.join(", "),
         );
         out
     }
@@ -370,7 +381,12 @@ pub fn soak(config: &SoakConfig) -> SoakReport {
     let mut model = 0usize;
     let mut upload_version = 100u32;
     std::thread::sleep(Duration::from_secs(3));
+    report.rss_timeline_kib.push((started.elapsed(), rss_kib()));
+    let tenth = config.duration / 10;
     while started.elapsed() < config.duration {
+        if started.elapsed() >= report.rss_timeline_kib.last().expect("one").0 + tenth {
+            report.rss_timeline_kib.push((started.elapsed(), rss_kib()));
+        }
         std::thread::sleep(Duration::from_millis(rng.random_range(1000..3000)));
         let outage = Duration::from_millis(rng.random_range(300..1500));
         match rng.random_range(0..10) {

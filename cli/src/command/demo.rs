@@ -144,6 +144,9 @@ fn run_stack(args: &DemoArgs) -> Result<()> {
         })
         .unwrap_or(3);
     let task = TaskConfig::new(args.task, agents);
+    // Refused once, here, rather than by every runtime and the node.
+    task.validate()
+        .with_context(|| format!("{agents} robots on {}", args.task))?;
     let swarm = "demo";
     let port = free_loopback_port().context("finding a free loopback port")?;
     let hub = format!("tcp/127.0.0.1:{port}");

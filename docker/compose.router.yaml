@@ -1,7 +1,7 @@
 # Overlay: a locked-down Zenoh router in the middle (mutual TLS, the swarm's ACL); every
 # hcswarm process is a Zenoh client of it (a router relays between clients, not between
 # peers), with its own certificate. First:
-#   hcswarm zenoh-pki --out docker/pki --swarm lab --host router,localhost,127.0.0.1
+#   hcswarm zenoh-pki --out docker/pki --swarm lab --host router,localhost,127.0.0.1 --router-listen tls/0.0.0.0:7447
 #   docker compose -f docker/compose.yaml -f docker/compose.router.yaml up --build
 # The router is published on the host's loopback only; set HCSWARM_ROUTER_BIND=0.0.0.0 (or
 # one interface's address) to let robots on other hosts in.

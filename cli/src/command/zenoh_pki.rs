@@ -32,8 +32,9 @@ pub struct ZenohPkiArgs {
     /// configuration for `zenohd -c`, with the ACL inline).
     #[arg(long, default_value = "/etc/zenoh/pki")]
     pub router_pki_path: String,
-    /// The router's endpoint, written into `router.json5`.
-    #[arg(long, default_value = "tls/0.0.0.0:7447")]
+    /// The router's endpoint, written into `router.json5` (loopback by default; in a
+    /// container, or to let other hosts in, name the interface, e.g. tls/0.0.0.0:7447).
+    #[arg(long, default_value = "tls/127.0.0.1:7447")]
     pub router_listen: String,
     /// Days the certificates are valid.
     #[arg(long, default_value_t = 365)]

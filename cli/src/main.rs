@@ -32,6 +32,10 @@ enum Command {
     Runtime(command::runtime::RuntimeArgs),
     /// Serve a swarm's robots with the active bundle over Zenoh, with the admin API.
     PolicyServer(command::policy_server::PolicyServerArgs),
+    /// Record every message of a swarm into an MCAP file, byte for byte.
+    Record(command::record::RecordArgs),
+    /// Publish an MCAP recording back over Zenoh with its timing, or list its channels.
+    Replay(command::record::ReplayArgs),
     /// Write a swarm's test certificate authority, a certificate per process and the
     /// access-control list, for a locked-down Zenoh (mutual TLS + ACL).
     ZenohPki(command::zenoh_pki::ZenohPkiArgs),
@@ -77,6 +81,8 @@ fn main() -> ExitCode {
         Command::PolicyServer(args) => command::policy_server::run(args),
         Command::Models(args) => command::models::run(args),
         Command::ZenohPki(args) => command::zenoh_pki::run(args),
+        Command::Record(args) => command::record::run_record(args),
+        Command::Replay(args) => command::record::run_replay(args),
         Command::Train(args) => command::train::run_train(args),
         Command::Eval(args) => command::train::run_eval(args),
         Command::Export(args) => command::train::run_export(args),

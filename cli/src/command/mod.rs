@@ -5,6 +5,7 @@ pub mod epuck_emulator;
 pub mod experiment;
 pub mod models;
 pub mod policy_server;
+pub mod record;
 pub mod runtime;
 pub mod sim;
 pub mod sim_node;

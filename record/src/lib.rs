@@ -1,0 +1,268 @@
+//! Recording a swarm: every message on `hcswarm/<swarm>/**` into an MCAP file, byte for
+//! byte, and the file back out over Zenoh with its timing.
+//!
+//! One MCAP channel per key (the topic is the key), message encoding
+//! [`MESSAGE_ENCODING`] (hcswarm's MessagePack wire messages, unchanged); a message's log time
+//! is when the recorder received it, its publish time the sender's `stamp_ns` when it has
+//! one (the receive time otherwise). Chunked, LZ4-compressed, with a summary, statistics and
+//! message indexes, so other MCAP readers open it.
+
+use mcap::records::MessageHeader;
+use std::collections::{BTreeMap, HashMap};
+use std::io::BufWriter;
+use std::path::{Path, PathBuf};
+use std::sync::{Arc, Mutex, PoisonError};
+use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
+use zenoh::Wait;
+
+/// The message encoding of hcswarm's channels: its MessagePack wire messages.
+pub const MESSAGE_ENCODING: &str = "hcswarm-msgpack";
+
+/// Recording or reading a file failed.
+#[derive(Debug, thiserror::Error)]
+pub enum RecordError {
+    #[error("{path}: {source}")]
+    Io {
+        path: PathBuf,
+        source: std::io::Error,
+    },
+    #[error("{path}: not a readable MCAP recording: {source}")]
+    Mcap {
+        path: PathBuf,
+        source: mcap::McapError,
+    },
+    #[error("zenoh: {0}")]
+    Zenoh(String),
+    #[error("{0}")]
+    Config(String),
+}
+
+fn now_ns() -> u64 {
+    SystemTime::now()
+        .duration_since(UNIX_EPOCH)
+        .map(|d| d.as_nanos() as u64)
+        .unwrap_or(0)
+}
+
+/// The sender's stamp of a wire message, when it has one.
+fn stamp_of(payload: &[u8]) -> Option<u64> {
+    #[derive(serde::Deserialize)]
+    struct Stamped {
+        stamp_ns: u64,
+    }
+    rmp_serde::from_slice::<Stamped>(payload)
+        .ok()
+        .map(|s| s.stamp_ns)
+}
+
+struct State {
+    writer: Option<mcap::Writer<BufWriter<std::fs::File>>>,
+    channels: HashMap<String, u16>,
+    sequence: u32,
+    messages: u64,
+    error: Option<String>,
+}
+
+/// A recorder attached to a swarm; [`Recorder::finish`] closes the file.
+pub struct Recorder {
+    path: PathBuf,
+    state: Arc<Mutex<State>>,
+    subscriber: zenoh::pubsub::Subscriber<()>,
+}
+
+/// What a finished recording holds.
+#[derive(Clone, Debug, Default, PartialEq, Eq)]
+pub struct RecordingSummary {
+    /// Messages per channel (key).
+    pub channels: BTreeMap<String, u64>,
+    pub messages: u64,
+    /// Log times of the first and last message, ns since the Unix epoch.
+    pub start_ns: u64,
+    pub end_ns: u64,
+}
+
+impl Recorder {
+    /// Starts recording every message of swarm `swarm` that `session` receives into `path`.
+    pub fn start(session: &zenoh::Session, swarm: &str, path: &Path) -> Result<Self, RecordError> {
+        let keys =
+            hcswarm_core::SwarmKeys::new(swarm).map_err(|e| RecordError::Config(e.to_string()))?;
+        let io = |source| RecordError::Io {
+            path: path.to_owned(),
+            source,
+        };
+        let file = std::fs::File::create(path).map_err(io)?;
+        let writer = mcap::WriteOptions::new()
+            .compression(Some(mcap::Compression::Lz4))
+            .profile("hcswarm")
+            .create(BufWriter::new(file))
+            .map_err(|source| RecordError::Mcap {
+                path: path.to_owned(),
+                source,
+            })?;
+        let state = Arc::new(Mutex::new(State {
+            writer: Some(writer),
+            channels: HashMap::new(),
+            sequence: 0,
+            messages: 0,
+            error: None,
+        }));
+        let s = state.clone();
+        let subscriber = session
+            .declare_subscriber(format!(
+                "{}/{}/**",
+                hcswarm_core::keys::KEY_ROOT,
+                keys.swarm()
+            ))
+            .callback(move |sample| {
+                let log_time = now_ns();
+                let payload = sample.payload().to_bytes();
+                let mut s = s.lock().unwrap_or_else(PoisonError::into_inner);
+                let State {
+                    writer,
+                    channels,
+                    sequence,
+                    messages,
+                    error,
+                } = &mut *s;
+                let Some(writer) = writer.as_mut() else {
+                    return;
+                };
+                let key = sample.key_expr().as_str();
+                let channel = match channels.get(key) {
+                    Some(&id) => id,
+                    None => match writer.add_channel(0, key, MESSAGE_ENCODING, &BTreeMap::new()) {
+                        Ok(id) => {
+                            channels.insert(key.to_owned(), id);
+                            id
+                        }
+                        Err(e) => {
+                            error.get_or_insert(e.to_string());
+                            return;
+                        }
+                    },
+                };
+                *sequence = sequence.wrapping_add(1);
+                let header = MessageHeader {
+                    channel_id: channel,
+                    sequence: *sequence,
+                    log_time,
+                    publish_time: stamp_of(&payload).unwrap_or(log_time),
+                };
+                match writer.write_to_known_channel(&header, &payload) {
+                    Ok(()) => *messages += 1,
+                    Err(e) => {
+                        error.get_or_insert(e.to_string());
+                    }
+                }
+            })
+            .wait()
+            .map_err(|e| RecordError::Zenoh(e.to_string()))?;
+        Ok(Self {
+            path: path.to_owned(),
+            state,
+            subscriber,
+        })
+    }
+
+    /// Messages written so far.
+    pub fn messages(&self) -> u64 {
+        self.state
+            .lock()
+            .unwrap_or_else(PoisonError::into_inner)
+            .messages
+    }
+
+    /// Stops recording and writes the summary; the first write error, if any, fails it.
+    pub fn finish(self) -> Result<RecordingSummary, RecordError> {
+        let _ = self.subscriber.undeclare().wait();
+        let mut state = self.state.lock().unwrap_or_else(PoisonError::into_inner);
+        if let Some(mut writer) = state.writer.take() {
+            writer.finish().map_err(|source| RecordError::Mcap {
+                path: self.path.clone(),
+                source,
+            })?;
+        }
+        if let Some(e) = state.error.take() {
+            return Err(RecordError::Config(format!(
+                "{}: a message could not be written: {e}",
+                self.path.display()
+            )));
+        }
+        drop(state);
+        summarize(&self.path)
+    }
+}
+
+fn read(path: &Path) -> Result<Vec<u8>, RecordError> {
+    std::fs::read(path).map_err(|source| RecordError::Io {
+        path: path.to_owned(),
+        source,
+    })
+}
+
+/// Reads `path` whole and counts its messages per channel; a truncated or corrupt file is
+/// an error naming it.
+pub fn summarize(path: &Path) -> Result<RecordingSummary, RecordError> {
+    let bytes = read(path)?;
+    let mut summary = RecordingSummary {
+        start_ns: u64::MAX,
+        ..RecordingSummary::default()
+    };
+    for message in mcap::MessageStream::new(&bytes).map_err(|source| RecordError::Mcap {
+        path: path.to_owned(),
+        source,
+    })? {
+        let message = message.map_err(|source| RecordError::Mcap {
+            path: path.to_owned(),
+            source,
+        })?;
+        *summary
+            .channels
+            .entry(message.channel.topic.clone())
+            .or_default() += 1;
+        summary.messages += 1;
+        summary.start_ns = summary.start_ns.min(message.log_time);
+        summary.end_ns = summary.end_ns.max(message.log_time);
+    }
+    if summary.messages == 0 {
+        summary.start_ns = 0;
+    }
+    Ok(summary)
+}
+
+/// Publishes the recording at `path` on `session` with its timing (divided by `speed`), key
+/// for key and byte for byte, in recorded order; returns the messages published.
+pub fn replay(session: &zenoh::Session, path: &Path, speed: f64) -> Result<u64, RecordError> {
+    if !(speed.is_finite() && speed > 0.0) {
+        return Err(RecordError::Config(format!(
+            "speed {speed} is not a positive number"
+        )));
+    }
+    // Check the whole file before publishing anything.
+    summarize(path)?;
+    let bytes = read(path)?;
+    let started = Instant::now();
+    let mut first: Option<u64> = None;
+    let mut published = 0;
+    for message in mcap::MessageStream::new(&bytes).map_err(|source| RecordError::Mcap {
+        path: path.to_owned(),
+        source,
+    })? {
+        let message = message.map_err(|source| RecordError::Mcap {
+            path: path.to_owned(),
+            source,
+        })?;
+        let t0 = *first.get_or_insert(message.log_time);
+        let due = Duration::from_nanos(((message.log_time - t0) as f64 / speed) as u64);
+        if let Some(wait) = due.checked_sub(started.elapsed()) {
+            std::thread::sleep(wait);
+        }
+        session
+            .put(message.channel.topic.as_str(), message.data.to_vec())
+            .congestion_control(zenoh::qos::CongestionControl::Block)
+            .wait()
+            .map_err(|e| RecordError::Zenoh(e.to_string()))?;
+        published += 1;
+    }
+    Ok(published)
+}

@@ -200,58 +200,54 @@ fn read(path: &Path) -> Result<Vec<u8>, RecordError> {
     })
 }
 
+/// Every message of the recording in `bytes` (read from `path`), checked to the end: a
+/// truncated or corrupt file is an error naming it.
+fn messages<'a>(path: &Path, bytes: &'a [u8]) -> Result<Vec<mcap::Message<'a>>, RecordError> {
+    let mcap = |source| RecordError::Mcap {
+        path: path.to_owned(),
+        source,
+    };
+    mcap::MessageStream::new(bytes)
+        .map_err(mcap)?
+        .map(|m| m.map_err(mcap))
+        .collect()
+}
+
 /// Reads `path` whole and counts its messages per channel; a truncated or corrupt file is
 /// an error naming it.
 pub fn summarize(path: &Path) -> Result<RecordingSummary, RecordError> {
     let bytes = read(path)?;
-    let mut summary = RecordingSummary {
-        start_ns: u64::MAX,
-        ..RecordingSummary::default()
-    };
-    for message in mcap::MessageStream::new(&bytes).map_err(|source| RecordError::Mcap {
-        path: path.to_owned(),
-        source,
-    })? {
-        let message = message.map_err(|source| RecordError::Mcap {
-            path: path.to_owned(),
-            source,
-        })?;
+    let mut summary = RecordingSummary::default();
+    for message in messages(path, &bytes)? {
         *summary
             .channels
             .entry(message.channel.topic.clone())
             .or_default() += 1;
+        if summary.messages == 0 {
+            summary.start_ns = message.log_time;
+        }
         summary.messages += 1;
         summary.start_ns = summary.start_ns.min(message.log_time);
         summary.end_ns = summary.end_ns.max(message.log_time);
-    }
-    if summary.messages == 0 {
-        summary.start_ns = 0;
     }
     Ok(summary)
 }
 
 /// Publishes the recording at `path` on `session` with its timing (divided by `speed`), key
-/// for key and byte for byte, in recorded order; returns the messages published.
+/// for key and byte for byte, in recorded order; returns the messages published. The whole
+/// file is checked before anything is published.
 pub fn replay(session: &zenoh::Session, path: &Path, speed: f64) -> Result<u64, RecordError> {
     if !(speed.is_finite() && speed > 0.0) {
         return Err(RecordError::Config(format!(
             "speed {speed} is not a positive number"
         )));
     }
-    // Check the whole file before publishing anything.
-    summarize(path)?;
     let bytes = read(path)?;
+    let recorded = messages(path, &bytes)?;
     let started = Instant::now();
     let mut first: Option<u64> = None;
     let mut published = 0;
-    for message in mcap::MessageStream::new(&bytes).map_err(|source| RecordError::Mcap {
-        path: path.to_owned(),
-        source,
-    })? {
-        let message = message.map_err(|source| RecordError::Mcap {
-            path: path.to_owned(),
-            source,
-        })?;
+    for message in recorded {
         let t0 = *first.get_or_insert(message.log_time);
         let due = Duration::from_nanos(((message.log_time - t0) as f64 / speed) as u64);
         if let Some(wait) = due.checked_sub(started.elapsed()) {

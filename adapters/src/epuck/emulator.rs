@@ -610,6 +610,15 @@ mod tests {
         EpuckEmulator::start(config).unwrap()
     }
 
+    /// One emulated robot whose firmware does `link_loss` when its client goes away.
+    fn one_robot(link_loss: LinkLoss) -> EpuckEmulator {
+        let port = free_loopback_port().unwrap();
+        let zenoh = ZenohEndpoints::new(&[format!("tcp/127.0.0.1:{port}")], &[]);
+        let mut config = EmulatorConfig::new("emu", TaskConfig::new(Task::Rendezvous, 1), 0, zenoh);
+        config.link_loss = link_loss;
+        EpuckEmulator::start(config).unwrap()
+    }
+
     fn wait_for(what: &str, mut condition: impl FnMut() -> bool) {
         let deadline = Instant::now() + Duration::from_secs(10);
         while !condition() {
@@ -697,12 +706,7 @@ mod tests {
         // The firmware's real behaviour: a cut Wi-Fi leaves the robot at its last speeds.
         // Nothing on the host side can stop a robot it cannot reach.
         for (link_loss, keeps) in [(LinkLoss::KeepsLastSpeeds, true), (LinkLoss::Stops, false)] {
-            let port = free_loopback_port().unwrap();
-            let zenoh = ZenohEndpoints::new(&[format!("tcp/127.0.0.1:{port}")], &[]);
-            let mut config =
-                EmulatorConfig::new("emu", TaskConfig::new(Task::Rendezvous, 1), 0, zenoh);
-            config.link_loss = link_loss;
-            let emu = EpuckEmulator::start(config).unwrap();
+            let emu = one_robot(link_loss);
             let mut client = TcpStream::connect(emu.addresses()[0]).unwrap();
             client
                 .write_all(&Command::drive(400, 400).encode())
@@ -723,12 +727,7 @@ mod tests {
             (LinkLoss::Stops, true),
             (LinkLoss::Watchdog(Duration::from_millis(100)), false),
         ] {
-            let port = free_loopback_port().unwrap();
-            let zenoh = ZenohEndpoints::new(&[format!("tcp/127.0.0.1:{port}")], &[]);
-            let mut config =
-                EmulatorConfig::new("emu", TaskConfig::new(Task::Rendezvous, 1), 0, zenoh);
-            config.link_loss = link_loss;
-            let emu = EpuckEmulator::start(config).unwrap();
+            let emu = one_robot(link_loss);
             let link = EpuckLink::start(LinkConfig::new(&emu.addresses()[0].to_string()));
             wait_for("the link", || link.down().is_none());
             link.send(&Command::drive(400, 400)).unwrap();
@@ -757,10 +756,7 @@ mod tests {
 
     #[test]
     fn a_slow_link_delays_every_command_and_the_host_measures_it() {
-        let port = free_loopback_port().unwrap();
-        let zenoh = ZenohEndpoints::new(&[format!("tcp/127.0.0.1:{port}")], &[]);
-        let config = EmulatorConfig::new("emu", TaskConfig::new(Task::Rendezvous, 1), 0, zenoh);
-        let emu = EpuckEmulator::start(config).unwrap();
+        let emu = one_robot(LinkLoss::Stops);
         let link = EpuckLink::start(LinkConfig::new(&emu.addresses()[0].to_string()));
         wait_for("the link", || link.down().is_none());
         emu.slow_links(Duration::from_millis(300));

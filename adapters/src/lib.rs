@@ -16,7 +16,7 @@ pub mod sim_node;
 
 pub use mocap::{FreshnessRules, PoseCounts};
 pub use sim_adapter::SimAdapter;
-pub use sim_node::{SimNode, SimNodeConfig, SimNodeReport, StepMode};
+pub use sim_node::{SimNode, SimNodeConfig, SimNodeReport, StepMode, default_robot_ids};
 
 use hcswarm_core::{Percept, Pose2, Vec2, WheelSpeeds};
 use std::time::Duration;

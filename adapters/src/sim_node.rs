@@ -5,7 +5,8 @@
 //! `hcswarm/<swarm>/robot/<id>/percept`, collects the [`WheelCommandMsg`]s answering it on
 //! `.../wheels`, steps the world and publishes the ground truth ([`SimStateMsg`],
 //! `hcswarm/<swarm>/sim/state`); an episode's end goes out as an [`EpisodeMsg`]
-//! (`hcswarm/<swarm>/sim/episode`).
+//! (`hcswarm/<swarm>/sim/episode`), and the static world ([`SceneMsg`],
+//! `hcswarm/<swarm>/sim/scene`) on each episode's first tick and every ten ticks after.
 //!
 //! - [`StepMode::LockStep`]: tick t advances once every robot's command for t arrived, or
 //!   after a timeout (counted: the late robots hold still for that tick, and the state says
@@ -18,8 +19,8 @@
 
 use crate::AdapterError;
 use hcswarm_core::{
-    EpisodeMsg, PerceptMsg, RobotTopic, SimStateMsg, SwarmKeys, WIRE_VERSION, WheelCommandMsg,
-    WheelSpeeds, WireMessage,
+    EpisodeMsg, PerceptMsg, RobotTopic, SCENE_PERIOD_TICKS, SceneMsg, SimStateMsg, SwarmKeys,
+    WIRE_VERSION, WheelCommandMsg, WheelSpeeds, WireMessage,
 };
 use hcswarm_sim::{Env, StepOutcome, TaskConfig};
 use hcswarm_transport::{ZenohEndpoints, now_ns, open_session};
@@ -142,7 +143,7 @@ impl SimNode {
                     .map_err(zenoh)?,
             );
         }
-        let truth = TruthPublisher::new(&keys, &config.robots)?;
+        let truth = TruthPublisher::new(&keys, &config.robots, &config.task, config.seed)?;
 
         // Every runtime must be listening before the first percept goes out.
         let ready_deadline = Instant::now() + config.ready_timeout;
@@ -266,11 +267,19 @@ impl SimNode {
 pub(crate) struct TruthPublisher {
     state_key: String,
     episode_key: String,
+    scene_key: String,
     robots: Vec<String>,
+    seed: u64,
+    config_json: String,
 }
 
 impl TruthPublisher {
-    pub(crate) fn new(keys: &SwarmKeys, robots: &[String]) -> Result<Self, AdapterError> {
+    pub(crate) fn new(
+        keys: &SwarmKeys,
+        robots: &[String],
+        config: &TaskConfig,
+        seed: u64,
+    ) -> Result<Self, AdapterError> {
         let key = |name| {
             keys.sim(name)
                 .map_err(|e| AdapterError::Config(e.to_string()))
@@ -278,8 +287,31 @@ impl TruthPublisher {
         Ok(Self {
             state_key: key("state")?,
             episode_key: key("episode")?,
+            scene_key: key("scene")?,
             robots: robots.to_vec(),
+            seed,
+            config_json: serde_json::to_string(config)
+                .map_err(|e| AdapterError::Config(format!("the task configuration: {e}")))?,
         })
+    }
+
+    /// The static part of `env`'s world in episode `episode`.
+    fn scene(&self, env: &Env, episode: u64) -> SceneMsg {
+        let config = env.config();
+        SceneMsg {
+            wire: WIRE_VERSION,
+            episode,
+            stamp_ns: now_ns(),
+            task: config.task,
+            half_extent: config.arena_half_extent_m,
+            obstacles: env.world().obstacles.clone(),
+            target: env.target(),
+            sensing_radius: config.sensing_radius_m,
+            robot_radius: config.calibration.body_radius_m,
+            robots: self.robots.clone(),
+            seed: self.seed,
+            config_json: self.config_json.clone(),
+        }
     }
 
     /// Publishes the state `env` is in after `outcome`, and the episode's end if it ended
@@ -294,6 +326,12 @@ impl TruthPublisher {
         late_ticks: u32,
     ) -> Result<Option<EpisodeMsg>, AdapterError> {
         let zenoh = |e: zenoh::Error| AdapterError::Zenoh(e.to_string());
+        if outcome.episode_step % SCENE_PERIOD_TICKS == 1 {
+            session
+                .put(&self.scene_key, self.scene(env, episode).to_bytes())
+                .wait()
+                .map_err(zenoh)?;
+        }
         let state = SimStateMsg {
             wire: WIRE_VERSION,
             episode,

@@ -36,6 +36,8 @@ enum Command {
     Record(command::record::RecordArgs),
     /// Publish an MCAP recording back over Zenoh with its timing, or list its channels.
     Replay(command::record::ReplayArgs),
+    /// Watch a swarm live in the browser, and swap its model from the same page.
+    View(command::view::ViewArgs),
     /// Write a swarm's test certificate authority, a certificate per process and the
     /// access-control list, for a locked-down Zenoh (mutual TLS + ACL).
     ZenohPki(command::zenoh_pki::ZenohPkiArgs),
@@ -80,6 +82,7 @@ fn main() -> ExitCode {
         Command::Runtime(args) => command::runtime::run(args),
         Command::PolicyServer(args) => command::policy_server::run(args),
         Command::Models(args) => command::models::run(args),
+        Command::View(args) => command::view::run(args),
         Command::ZenohPki(args) => command::zenoh_pki::run(args),
         Command::Record(args) => command::record::run_record(args),
         Command::Replay(args) => command::record::run_replay(args),

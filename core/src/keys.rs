@@ -7,7 +7,7 @@
 //! | `hcswarm/<swarm>/robot/<id>/wheels` | [`crate::WheelCommandMsg`] |
 //! | `hcswarm/<swarm>/robot/<id>/percept` | [`crate::PerceptMsg`] |
 //! | `hcswarm/<swarm>/robot/<id>/status` | [`crate::StatusMsg`] |
-//! | `hcswarm/<swarm>/sim/...` | simulator node |
+//! | `hcswarm/<swarm>/sim/{state,scene,episode}` | simulator node: [`crate::SimStateMsg`], [`crate::SceneMsg`], [`crate::EpisodeMsg`] |
 //! | `hcswarm/<swarm>/mocap/<id>/pose` | motion-capture bridge |
 
 use std::fmt;

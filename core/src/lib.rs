@@ -38,8 +38,9 @@ pub use kinematics::{
     planar_to_twist, twist_to_planar,
 };
 pub use messages::{
-    ActionMsg, EpisodeMsg, ObservationMsg, PerceptMsg, PoseMsg, RobotMode, SimStateMsg,
-    StageLatency, StatusMsg, WIRE_VERSION, WheelCommandMsg, WireError, WireMessage,
+    ActionMsg, EpisodeMsg, ObservationMsg, PerceptMsg, PoseMsg, RobotMode, SCENE_PERIOD_TICKS,
+    SceneMsg, SimStateMsg, StageLatency, StatusMsg, WIRE_VERSION, WheelCommandMsg, WireError,
+    WireMessage,
 };
 pub use observation::{
     COMMON_OBSERVATION_SIZE, EncoderConfig, GlobalRobot, K_NEIGHBOURS, K_OBSTACLES,

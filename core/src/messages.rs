@@ -6,7 +6,7 @@
 //! carries `wire`, the [`WIRE_VERSION`] it was written with; decoders refuse other versions
 //! with [`WireError::Version`] rather than guessing.
 
-use crate::geometry::{Point, Pose2};
+use crate::geometry::{Obstacle, Point, Pose2};
 use crate::kinematics::WheelSpeeds;
 use crate::percept::{Percept, TargetPercept};
 use crate::task::Task;
@@ -183,6 +183,36 @@ pub struct SimStateMsg {
     pub late_robots: Vec<String>,
 }
 wire_message!(SimStateMsg, "sim-state");
+
+/// The static part of a simulated world (`hcswarm/<swarm>/sim/scene`): sent on each
+/// episode's first tick and every [`SCENE_PERIOD_TICKS`] ticks after, so a viewer or a
+/// recorder that joins late draws the arena, and a recording can be re-run
+/// (`hcswarm replay --verify`).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct SceneMsg {
+    pub wire: u16,
+    pub episode: u64,
+    pub stamp_ns: u64,
+    pub task: Task,
+    /// Half the side of the square arena centred on the origin, metres.
+    pub half_extent: f32,
+    pub obstacles: Vec<Obstacle>,
+    /// Navigation's target region of this episode.
+    pub target: Option<TargetPercept>,
+    pub sensing_radius: f32,
+    /// A robot body's radius, metres.
+    pub robot_radius: f32,
+    /// Robot ids, in the order of [`SimStateMsg::poses`].
+    pub robots: Vec<String>,
+    /// The simulator's seed: episode k of a seed starts the same whatever the policy does.
+    pub seed: u64,
+    /// The task's whole configuration as JSON (`hcswarm_sim::TaskConfig`), to re-run it.
+    pub config_json: String,
+}
+wire_message!(SceneMsg, "scene");
+
+/// Ticks between two [`SceneMsg`]s of one episode.
+pub const SCENE_PERIOD_TICKS: u32 = 10;
 
 /// The end of a simulator episode (`hcswarm/<swarm>/sim/episode`).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]

@@ -6,6 +6,15 @@
 //! is when the recorder received it, its publish time the sender's `stamp_ns` when it has
 //! one (the receive time otherwise). Chunked, LZ4-compressed, with a summary, statistics and
 //! message indexes, so other MCAP readers open it.
+//!
+//! Beside the raw channels, [`foxglove`] derives channels that standard tools display
+//! (Foxglove's `SceneUpdate` and `FrameTransforms`, per-robot status as flat JSON); replay
+//! publishes only the raw ones. [`verify`] re-runs a recorded simulator run.
+
+pub mod foxglove;
+mod verify;
+
+pub use verify::{VerifyReport, verify};
 
 use mcap::records::MessageHeader;
 use std::collections::{BTreeMap, HashMap};
@@ -61,6 +70,62 @@ struct State {
     sequence: u32,
     messages: u64,
     error: Option<String>,
+    deriver: foxglove::Deriver,
+    /// The derived channels by topic, and their schemas by name.
+    derived_channels: HashMap<String, u16>,
+    schemas: HashMap<&'static str, u16>,
+}
+
+impl State {
+    /// Writes the channels derived from one raw message.
+    fn write_derived(
+        &mut self,
+        key: &str,
+        payload: &[u8],
+        log_time: u64,
+    ) -> Result<(), mcap::McapError> {
+        let derived = self.deriver.derive(key, payload);
+        let Some(writer) = self.writer.as_mut() else {
+            return Ok(());
+        };
+        for d in derived {
+            let channel = match self.derived_channels.get(&d.topic) {
+                Some(&id) => id,
+                None => {
+                    let schema = match self.schemas.get(d.schema) {
+                        Some(&id) => id,
+                        None => {
+                            let text = foxglove::schema(d.schema).unwrap_or("{}");
+                            let id = writer.add_schema(
+                                d.schema,
+                                foxglove::SCHEMA_ENCODING,
+                                text.as_bytes(),
+                            )?;
+                            self.schemas.insert(d.schema, id);
+                            id
+                        }
+                    };
+                    let id = writer.add_channel(
+                        schema,
+                        &d.topic,
+                        foxglove::JSON_ENCODING,
+                        &BTreeMap::new(),
+                    )?;
+                    self.derived_channels.insert(d.topic.clone(), id);
+                    id
+                }
+            };
+            self.sequence = self.sequence.wrapping_add(1);
+            let header = MessageHeader {
+                channel_id: channel,
+                sequence: self.sequence,
+                log_time,
+                publish_time: log_time,
+            };
+            writer.write_to_known_channel(&header, &d.json)?;
+        }
+        Ok(())
+    }
 }
 
 /// A recorder attached to a swarm; [`Recorder::finish`] closes the file.
@@ -73,9 +138,12 @@ pub struct Recorder {
 /// What a finished recording holds.
 #[derive(Clone, Debug, Default, PartialEq, Eq)]
 pub struct RecordingSummary {
-    /// Messages per channel (key).
+    /// hcswarm's messages per channel (key).
     pub channels: BTreeMap<String, u64>,
+    /// hcswarm's messages in all.
     pub messages: u64,
+    /// Messages per derived channel ([`foxglove`]), with its schema name.
+    pub derived: BTreeMap<String, (String, u64)>,
     /// Log times of the first and last message, ns since the Unix epoch.
     pub start_ns: u64,
     pub end_ns: u64,
@@ -105,6 +173,9 @@ impl Recorder {
             sequence: 0,
             messages: 0,
             error: None,
+            deriver: foxglove::Deriver::default(),
+            derived_channels: HashMap::new(),
+            schemas: HashMap::new(),
         }));
         let s = state.clone();
         let subscriber = session
@@ -123,6 +194,7 @@ impl Recorder {
                     sequence,
                     messages,
                     error,
+                    ..
                 } = &mut *s;
                 let Some(writer) = writer.as_mut() else {
                     return;
@@ -153,6 +225,9 @@ impl Recorder {
                     Err(e) => {
                         error.get_or_insert(e.to_string());
                     }
+                }
+                if let Err(e) = s.write_derived(key, &payload, log_time) {
+                    s.error.get_or_insert(e.to_string());
                 }
             })
             .wait()
@@ -193,7 +268,7 @@ impl Recorder {
     }
 }
 
-fn read(path: &Path) -> Result<Vec<u8>, RecordError> {
+pub(crate) fn read(path: &Path) -> Result<Vec<u8>, RecordError> {
     std::fs::read(path).map_err(|source| RecordError::Io {
         path: path.to_owned(),
         source,
@@ -202,7 +277,10 @@ fn read(path: &Path) -> Result<Vec<u8>, RecordError> {
 
 /// Every message of the recording in `bytes` (read from `path`), checked to the end: a
 /// truncated or corrupt file is an error naming it.
-fn messages<'a>(path: &Path, bytes: &'a [u8]) -> Result<Vec<mcap::Message<'a>>, RecordError> {
+pub(crate) fn messages<'a>(
+    path: &Path,
+    bytes: &'a [u8],
+) -> Result<Vec<mcap::Message<'a>>, RecordError> {
     let mcap = |source| RecordError::Mcap {
         path: path.to_owned(),
         source,
@@ -219,6 +297,19 @@ pub fn summarize(path: &Path) -> Result<RecordingSummary, RecordError> {
     let bytes = read(path)?;
     let mut summary = RecordingSummary::default();
     for message in messages(path, &bytes)? {
+        if message.channel.message_encoding != MESSAGE_ENCODING {
+            let schema = message
+                .channel
+                .schema
+                .as_ref()
+                .map_or_else(String::new, |s| s.name.clone());
+            summary
+                .derived
+                .entry(message.channel.topic.clone())
+                .or_insert((schema, 0))
+                .1 += 1;
+            continue;
+        }
         *summary
             .channels
             .entry(message.channel.topic.clone())
@@ -247,7 +338,10 @@ pub fn replay(session: &zenoh::Session, path: &Path, speed: f64) -> Result<u64, 
     let started = Instant::now();
     let mut first: Option<u64> = None;
     let mut published = 0;
-    for message in recorded {
+    for message in recorded
+        .into_iter()
+        .filter(|m| m.channel.message_encoding == MESSAGE_ENCODING)
+    {
         let t0 = *first.get_or_insert(message.log_time);
         let due = Duration::from_nanos(((message.log_time - t0) as f64 / speed) as u64);
         if let Some(wait) = due.checked_sub(started.elapsed()) {

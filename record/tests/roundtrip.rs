@@ -78,15 +78,22 @@ fn a_recording_keeps_every_message_and_replays_it_in_order() {
     let stats = mcap::Summary::read(&bytes)
         .unwrap()
         .expect("a summary section");
-    assert_eq!(stats.stats.as_ref().unwrap().message_count, 200);
+    // Each status also lands flat on its derived channel `/robot/<id>/status`.
+    assert_eq!(stats.stats.as_ref().unwrap().message_count, 400);
+    assert_eq!(summary.derived.len(), 10);
+    assert!(
+        summary
+            .derived
+            .values()
+            .all(|(schema, n)| schema == "hcswarm.Status" && *n == 20),
+        "{summary:?}"
+    );
     assert!(!stats.chunk_indexes.is_empty(), "chunked");
     let recorded: Vec<(String, Vec<u8>, u64)> = mcap::MessageStream::new(&bytes)
         .unwrap()
-        .map(|m| {
-            let m = m.unwrap();
-            assert_eq!(m.channel.message_encoding, MESSAGE_ENCODING);
-            (m.channel.topic.clone(), m.data.to_vec(), m.publish_time)
-        })
+        .map(|m| m.unwrap())
+        .filter(|m| m.channel.message_encoding == MESSAGE_ENCODING)
+        .map(|m| (m.channel.topic.clone(), m.data.to_vec(), m.publish_time))
         .collect();
     let keys_and_bytes: Vec<(String, Vec<u8>)> = recorded
         .iter()

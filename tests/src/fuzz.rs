@@ -11,7 +11,7 @@
 use hcswarm_adapters::epuck::protocol::{COMMAND_SIZE, Command, PacketReader, RobotPacket};
 use hcswarm_bundle::{BundleFiles, Manifest, sha256_hex};
 use hcswarm_core::{
-    ActionMsg, EpisodeMsg, ObservationMsg, PerceptMsg, PoseMsg, SimStateMsg, StatusMsg,
+    ActionMsg, EpisodeMsg, ObservationMsg, PerceptMsg, PoseMsg, SceneMsg, SimStateMsg, StatusMsg,
     WheelCommandMsg, WireMessage,
 };
 use hcswarm_policy_server::Engine;
@@ -46,6 +46,7 @@ pub fn wire_messages(data: &[u8]) {
     round_trip::<StatusMsg>(data);
     round_trip::<SimStateMsg>(data);
     round_trip::<EpisodeMsg>(data);
+    round_trip::<SceneMsg>(data);
 }
 
 /// The robot's byte stream, cut into reads by the first byte: every byte is either part

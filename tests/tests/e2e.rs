@@ -3,9 +3,11 @@
 mod chaos;
 mod epuck;
 mod fuzz_corpus;
+mod record;
 mod safety_closed_loop;
 mod safety_properties;
 mod swarm;
+mod view;
 
 /// Tests that time the whole stack take turns: the chaos soak and the stop bound measure
 /// what a loaded host does, not what two of them at once do.

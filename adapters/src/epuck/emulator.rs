@@ -470,7 +470,7 @@ fn run_world(config: &EmulatorConfig, shared: &Shared) -> Result<SimNodeReport, 
     let prey_key = keys
         .mocap_pose(PREY_BODY)
         .map_err(|e| AdapterError::Config(e.to_string()))?;
-    let truth = TruthPublisher::new(&keys, &config.robots)?;
+    let truth = TruthPublisher::new(&keys, &config.robots, &config.task, config.seed)?;
     let session = open_session(&config.zenoh).map_err(zenoh)?;
     let mut env = Env::new(config.task.clone(), config.seed)
         .map_err(|e| AdapterError::Config(e.to_string()))?;

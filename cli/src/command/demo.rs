@@ -13,7 +13,7 @@
 use super::sim::{BuiltinPolicy, TABLE_HEADER, evaluate, table_row, write_pictures};
 use anyhow::{Context, Result, bail};
 use clap::Args;
-use hcswarm_adapters::{SimAdapter, SimNode, SimNodeConfig, StepMode};
+use hcswarm_adapters::{SimAdapter, SimNode, SimNodeConfig, StepMode, default_robot_ids};
 use hcswarm_core::{
     EpisodeMsg, RobotTopic, SimStateMsg, StageLatency, StatusMsg, SwarmKeys, Task, WireMessage,
 };
@@ -42,9 +42,9 @@ pub struct DemoArgs {
     /// Folder of the bundled models.
     #[arg(long, default_value = "models")]
     pub models: PathBuf,
-    /// Episodes to run.
-    #[arg(long, default_value_t = 1)]
-    pub episodes: usize,
+    /// Episodes to run [default: 1; with --view, until interrupted].
+    #[arg(long)]
+    pub episodes: Option<usize>,
     /// Seed of the first episode.
     #[arg(long, default_value_t = 1)]
     pub seed: u64,
@@ -67,14 +67,61 @@ pub struct DemoArgs {
     /// Side of the pictures in pixels.
     #[arg(long, default_value_t = 360)]
     pub picture_size: u32,
+    /// Watch it live in the browser: real time, the page served on --view-http, model
+    /// control from the page (every bundled model of the task is in the policy server's
+    /// repository), and the page kept up until SIGINT.
+    #[arg(long)]
+    pub view: bool,
+    /// HTTP address of the --view page.
+    #[arg(long, default_value = "127.0.0.1:8080")]
+    pub view_http: std::net::SocketAddr,
+    /// Record every message of the run into this MCAP file (`hcswarm replay`).
+    #[arg(long)]
+    pub record: Option<PathBuf>,
 }
 
-pub fn run(args: DemoArgs) -> Result<()> {
-    anyhow::ensure!(args.episodes > 0, "--episodes must be at least 1");
+pub fn run(mut args: DemoArgs) -> Result<()> {
+    anyhow::ensure!(args.episodes != Some(0), "--episodes must be at least 1");
     if args.in_process {
+        anyhow::ensure!(
+            !args.view && args.record.is_none(),
+            "--view and --record watch the swarm over Zenoh: leave out --in-process"
+        );
         return run_in_process(&args);
     }
+    if args.view {
+        args.real_time = true;
+    }
     run_stack(&args)
+}
+
+/// Every other bundled model of `task` for a team of 3, newest version of each, for the
+/// view's model panel.
+fn other_bundles(args: &DemoArgs, served: &Path) -> Vec<PathBuf> {
+    let Ok(entries) = std::fs::read_dir(&args.models) else {
+        return Vec::new();
+    };
+    let suffix = format!("-{}-3", args.task);
+    let mut found = Vec::new();
+    for entry in entries.filter_map(|e| e.ok()) {
+        let name = entry.file_name();
+        if !name.to_str().is_some_and(|n| n.ends_with(&suffix)) {
+            continue;
+        }
+        let Ok(versions) = std::fs::read_dir(entry.path()) else {
+            continue;
+        };
+        for v in versions.filter_map(|e| e.ok()) {
+            let dir = v.path();
+            if dir.join("manifest.json").exists()
+                && dir.canonicalize().ok() != served.canonicalize().ok()
+            {
+                found.push(dir);
+            }
+        }
+    }
+    found.sort();
+    found
 }
 
 /// The bundle to serve for `task`: `--bundle`, or the newest version of `mappo-TASK-3`.
@@ -176,6 +223,7 @@ fn run_stack(args: &DemoArgs) -> Result<()> {
     let server = tokio
         .block_on(PolicyServer::start(server_config))
         .context("starting the policy server")?;
+    let admin_url = format!("http://{}", server.admin_addr);
 
     // Watch statuses, states and episode ends.
     let watch = Arc::new(Mutex::new(Watch::default()));
@@ -226,11 +274,63 @@ fn run_stack(args: &DemoArgs) -> Result<()> {
         .wait()
         .map_err(|e| anyhow::anyhow!("zenoh: {e}"))?;
 
+    let recorder = match &args.record {
+        Some(path) => Some(
+            hcswarm_record::Recorder::start(&observer, swarm, path)
+                .with_context(|| format!("recording into {}", path.display()))?,
+        ),
+        None => None,
+    };
+    let episodes = match (args.episodes, args.view) {
+        (Some(n), _) => Some(n as u64),
+        (None, true) => None,
+        (None, false) => Some(1),
+    };
+    let signals = args.view.then(super::stop_on_signals);
+    let view = if args.view {
+        // The page can swap between every bundled model of the task.
+        let http = reqwest::blocking::Client::new();
+        for dir in other_bundles(args, &bundle) {
+            let pushed = super::models::push_request(&http, &admin_url, "demo", &dir, false)?
+                .send()
+                .with_context(|| format!("uploading {}", dir.display()))?;
+            if !pushed.status().is_success() {
+                eprintln!(
+                    "the policy server refused {}: {}",
+                    dir.display(),
+                    pushed.text().unwrap_or_default()
+                );
+            }
+        }
+        let mut config = hcswarm_view::ViewConfig::new(swarm);
+        config.http = args.view_http;
+        config.admin = Some(hcswarm_view::AdminLink {
+            url: admin_url.clone(),
+            token: Some("demo".to_owned()),
+        });
+        config.scene = Some(super::view::scene_of(&task, default_robot_ids(agents))?);
+        let view = tokio
+            .block_on(hcswarm_view::View::start(&observer, config))
+            .context("starting the view")?;
+        println!("{}", view.url());
+        println!(
+            "the live view is at {} ({}; SIGINT to stop)",
+            view.url(),
+            match episodes {
+                Some(n) => format!("{n} episodes, then the page stays up"),
+                None => "episodes until interrupted".to_owned(),
+            }
+        );
+        Some(view)
+    } else {
+        None
+    };
+
     // One runtime per robot, each on its own thread and Zenoh session.
     let node_config = {
         let mut c = SimNodeConfig::new(swarm, task.clone(), client());
         c.seed = args.seed;
-        c.episodes = Some(args.episodes as u64);
+        c.episodes = episodes;
         c.mode = if args.real_time {
             StepMode::RealTime
         } else {
@@ -259,9 +359,18 @@ fn run_stack(args: &DemoArgs) -> Result<()> {
         }));
     }
     let started = Instant::now();
-    let node_stop = AtomicBool::new(false);
+    let node_stop = signals.clone().unwrap_or_default();
     let node = SimNode::run(node_config, &node_stop);
     let wall = started.elapsed();
+    if let (Some(view), Some(signals), Some(_)) = (&view, &signals, episodes) {
+        println!(
+            "the episodes are done; the view stays at {} until SIGINT",
+            view.url()
+        );
+        while !signals.load(Ordering::Relaxed) {
+            std::thread::sleep(Duration::from_millis(100));
+        }
+    }
     stop.store(true, Ordering::Relaxed);
     let mut reports = Vec::new();
     for r in runtimes {
@@ -272,10 +381,24 @@ fn run_stack(args: &DemoArgs) -> Result<()> {
         }
     }
     tokio.block_on(server.shutdown());
+    if let Some(view) = view {
+        tokio.block_on(view.shutdown());
+    }
     let node = node.context("running the simulator node")?;
 
     // Let the last statuses and states arrive.
     std::thread::sleep(Duration::from_millis(200));
+    if let (Some(recorder), Some(path)) = (recorder, &args.record) {
+        let summary = recorder
+            .finish()
+            .with_context(|| format!("closing the recording {}", path.display()))?;
+        println!(
+            "recorded {} messages on {} channels into {}",
+            summary.messages,
+            summary.channels.len(),
+            path.display()
+        );
+    }
     let watch = watch.lock().unwrap();
     let ticks: u64 = reports.iter().map(|r| r.ticks).sum();
     let interventions: u64 = reports.iter().map(|r| r.interventions).sum();
@@ -343,12 +466,10 @@ fn run_stack(args: &DemoArgs) -> Result<()> {
     for p in written {
         println!("wrote {}", p.display());
     }
-    if node.episodes.len() < args.episodes {
-        bail!(
-            "only {} of {} episodes ran",
-            node.episodes.len(),
-            args.episodes
-        );
+    if let Some(wanted) = episodes
+        && (node.episodes.len() as u64) < wanted
+    {
+        bail!("only {} of {wanted} episodes ran", node.episodes.len());
     }
     if completed < node.episodes.len() {
         bail!(
@@ -402,7 +523,7 @@ fn run_in_process(args: &DemoArgs) -> Result<()> {
             config,
             BuiltinPolicy::Local,
             true,
-            args.episodes,
+            args.episodes.unwrap_or(1),
             args.seed,
             true,
         )?;

@@ -10,6 +10,7 @@ pub mod runtime;
 pub mod sim;
 pub mod sim_node;
 pub mod train;
+pub mod view;
 pub mod zenoh_pki;
 
 use clap::Args;

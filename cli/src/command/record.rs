@@ -26,6 +26,10 @@ pub struct ReplayArgs {
     /// Print the recording's channels, message counts and time range instead.
     #[arg(long)]
     pub list: bool,
+    /// Re-run the recorded simulator episodes from their recorded wheel commands instead,
+    /// and check the recorded trajectory is reproduced bit for bit.
+    #[arg(long, conflicts_with = "list")]
+    pub verify: bool,
     /// Playback speed: 2 plays twice as fast.
     #[arg(long, default_value_t = 1.0)]
     pub speed: f64,
@@ -71,6 +75,38 @@ pub fn run_replay(args: ReplayArgs) -> Result<()> {
             summary.messages,
             summary.end_ns.saturating_sub(summary.start_ns) as f64 * 1e-9
         );
+        if !summary.derived.is_empty() {
+            println!("\n| derived channel | schema | messages |\n|---|---|---|");
+            for (topic, (schema, n)) in &summary.derived {
+                println!("| {topic} | {schema} | {n} |");
+            }
+        }
+        return Ok(());
+    }
+    if args.verify {
+        let report = hcswarm_record::verify(&args.file)?;
+        println!(
+            "{}: {} episodes ({} ticks) re-run{}",
+            args.file.display(),
+            report.episodes,
+            report.ticks,
+            if report.skipped_episodes > 0 {
+                format!(
+                    ", {} joined after their start and skipped",
+                    report.skipped_episodes
+                )
+            } else {
+                String::new()
+            }
+        );
+        if let Some(divergence) = &report.divergence {
+            anyhow::bail!("the re-run diverged: {divergence}");
+        }
+        anyhow::ensure!(
+            report.ticks > 0,
+            "nothing to re-run: no complete episode start was recorded"
+        );
+        println!("the recorded trajectory is reproduced bit for bit");
         return Ok(());
     }
     let session =

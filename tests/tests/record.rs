@@ -1,0 +1,193 @@
+//! Recording a real swarm: ten robots on Rendezvous in lock-step, the policy server, one
+//! runtime per robot, a recorder on the hub. Nothing the stack sent is missing from the
+//! file, every derived channel carries its schema, the recorded run re-runs bit for bit,
+//! and a recording with one wheel command changed does not.
+
+use hcswarm_adapters::{SimAdapter, SimNode, SimNodeConfig, StepMode};
+use hcswarm_core::{Task, WheelCommandMsg, WireMessage};
+use hcswarm_policy_server::{PolicyServer, ServerConfig};
+use hcswarm_record::{MESSAGE_ENCODING, Recorder, summarize, verify};
+use hcswarm_runtime::{Runtime, RuntimeConfig};
+use hcswarm_sim::TaskConfig;
+use hcswarm_transport::{ZenohEndpoints, free_loopback_port, open_session};
+use std::collections::BTreeMap;
+use std::path::Path;
+use std::sync::atomic::AtomicBool;
+use std::sync::{Arc, Mutex};
+use std::time::Duration;
+use zenoh::Wait;
+
+const SWARM: &str = "rec";
+
+#[test]
+fn a_recorded_ten_robot_run_loses_nothing_and_re_runs_bit_for_bit() {
+    let _turn = crate::timed_stack_turn();
+    let tokio = tokio::runtime::Runtime::new().unwrap();
+    let hub_endpoint = format!("tcp/127.0.0.1:{}", free_loopback_port().unwrap());
+    let hub = open_session(&ZenohEndpoints::new(
+        std::slice::from_ref(&hub_endpoint),
+        &[],
+    ))
+    .unwrap();
+    let peer = || {
+        ZenohEndpoints::new(
+            &["tcp/127.0.0.1:0".into()],
+            std::slice::from_ref(&hub_endpoint),
+        )
+    };
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("run.mcap");
+    let recorder = Recorder::start(&hub, SWARM, &path).unwrap();
+    // A second subscriber counts what was sent, key by key.
+    let sent: Arc<Mutex<BTreeMap<String, u64>>> = Arc::default();
+    let counter = sent.clone();
+    let _count = hub
+        .declare_subscriber(format!("hcswarm/{SWARM}/**"))
+        .callback(move |s| {
+            *counter
+                .lock()
+                .unwrap()
+                .entry(s.key_expr().as_str().to_owned())
+                .or_default() += 1;
+        })
+        .wait()
+        .unwrap();
+
+    let repository = tempfile::tempdir().unwrap();
+    let mut server_config = ServerConfig::new(SWARM, repository.path().to_owned(), "t");
+    server_config.initial_bundle =
+        Some(Path::new(env!("CARGO_MANIFEST_DIR")).join("../models/mappo-rendezvous-3/3"));
+    server_config.admin_addr = "127.0.0.1:0".parse().unwrap();
+    server_config.zenoh = peer();
+    let server = tokio.block_on(PolicyServer::start(server_config)).unwrap();
+
+    let mut task = TaskConfig::new(Task::Rendezvous, 10);
+    task.episode_limit = 60;
+    let mut node = SimNodeConfig::new(SWARM, task.clone(), peer());
+    node.seed = 11;
+    node.episodes = Some(2);
+    node.mode = StepMode::LockStep {
+        timeout: Duration::from_secs(2),
+    };
+    let stop = Arc::new(AtomicBool::new(false));
+    let mut runtimes = Vec::new();
+    for robot in node.robots.clone() {
+        let mut config = RuntimeConfig::new(SWARM, &robot, task.clone(), peer());
+        config.action_deadline = Duration::from_millis(500);
+        config.sense_timeout = Duration::from_secs(3);
+        let stop = stop.clone();
+        runtimes.push(std::thread::spawn(move || {
+            let mut runtime = Runtime::connect(config).unwrap();
+            let mut adapter = SimAdapter::new(runtime.session(), SWARM, &robot).unwrap();
+            runtime.run(&mut adapter, &stop).unwrap()
+        }));
+    }
+    let never = AtomicBool::new(false);
+    let report = SimNode::run(node, &never).unwrap();
+    stop.store(true, std::sync::atomic::Ordering::Relaxed);
+    for r in runtimes {
+        r.join().unwrap();
+    }
+    tokio.block_on(server.shutdown());
+    std::thread::sleep(Duration::from_millis(300));
+    let summary = recorder.finish().unwrap();
+    let sent = sent.lock().unwrap().clone();
+
+    // Nothing lost: every key with as many messages as the counting subscriber saw, and as
+    // many states as the node stepped.
+    assert_eq!(summary.channels, sent, "recorded against sent");
+    let steps: u64 = report.episodes.iter().map(|e| u64::from(e.steps)).sum();
+    assert_eq!(report.episodes.len(), 2);
+    assert_eq!(
+        summary.channels[&format!("hcswarm/{SWARM}/sim/state")],
+        steps
+    );
+    for r in 0..10 {
+        let wheels = summary.channels[&format!("hcswarm/{SWARM}/robot/robot-{r}/wheels")];
+        assert!(
+            wheels >= steps - report.late_ticks,
+            "robot-{r}: {wheels} of {steps}"
+        );
+    }
+    // The derived channels, each with its schema.
+    assert_eq!(
+        summary.derived["/scene"],
+        ("foxglove.SceneUpdate".to_owned(), steps)
+    );
+    assert_eq!(summary.derived["/poses"].0, "foxglove.FrameTransforms");
+    assert_eq!(summary.derived["/robot/robot-3/status"].0, "hcswarm.Status");
+    let bytes = std::fs::read(&path).unwrap();
+    for message in mcap::MessageStream::new(&bytes).unwrap() {
+        let message = message.unwrap();
+        let channel = &message.channel;
+        if channel.message_encoding == MESSAGE_ENCODING {
+            continue;
+        }
+        let schema = channel
+            .schema
+            .as_ref()
+            .expect("a derived channel has a schema");
+        assert_eq!(schema.encoding, "jsonschema");
+        serde_json::from_slice::<serde_json::Value>(&schema.data).unwrap();
+        serde_json::from_slice::<serde_json::Value>(&message.data).unwrap();
+    }
+    println!(
+        "{} bytes for {} robot-minutes of lock-step: {:.0} KiB per robot-minute of control at 10 Hz",
+        bytes.len(),
+        10.0 * steps as f64 * task.control_period_s as f64 / 60.0,
+        bytes.len() as f64 / 1024.0 / (10.0 * steps as f64 * task.control_period_s as f64 / 60.0)
+    );
+
+    // The run re-runs bit for bit.
+    let verified = verify(&path).unwrap();
+    assert!(verified.reproduced(), "{verified:?}");
+    assert_eq!(verified.episodes, 2);
+    assert_eq!(verified.ticks, steps);
+
+    // One wheel command changed: the re-run leaves the recording there.
+    let tampered = dir.path().join("tampered.mcap");
+    let mut writer = mcap::Writer::new(std::io::BufWriter::new(
+        std::fs::File::create(&tampered).unwrap(),
+    ))
+    .unwrap();
+    let mut channels = BTreeMap::new();
+    let key = format!("hcswarm/{SWARM}/robot/robot-4/wheels");
+    for message in mcap::MessageStream::new(&bytes).unwrap() {
+        let message = message.unwrap();
+        let channel = &message.channel;
+        if channel.message_encoding != MESSAGE_ENCODING {
+            continue;
+        }
+        let id = *channels.entry(channel.topic.clone()).or_insert_with(|| {
+            writer
+                .add_channel(0, &channel.topic, MESSAGE_ENCODING, &BTreeMap::new())
+                .unwrap()
+        });
+        let mut data = message.data.to_vec();
+        if channel.topic == key {
+            let mut w = WheelCommandMsg::from_bytes(&data).unwrap();
+            if w.episode == 1 && w.seq == 20 {
+                w.wheels.left += 200.0;
+                data = w.to_bytes();
+            }
+        }
+        writer
+            .write_to_known_channel(
+                &mcap::records::MessageHeader {
+                    channel_id: id,
+                    sequence: message.sequence,
+                    log_time: message.log_time,
+                    publish_time: message.publish_time,
+                },
+                &data,
+            )
+            .unwrap();
+    }
+    writer.finish().unwrap();
+    drop(writer);
+    let diverged = verify(&tampered).unwrap();
+    let divergence = diverged.divergence.expect("the tampered run diverges");
+    assert!(divergence.contains("episode 1 step 21"), "{divergence}");
+    assert_eq!(diverged.episodes, 1);
+    assert!(summarize(&tampered).is_ok());
+}

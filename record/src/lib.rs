@@ -20,7 +20,8 @@ use mcap::records::MessageHeader;
 use std::collections::{BTreeMap, HashMap};
 use std::io::BufWriter;
 use std::path::{Path, PathBuf};
-use std::sync::{Arc, Mutex, PoisonError};
+use std::sync::atomic::{AtomicU64, Ordering};
+use std::sync::{Arc, mpsc};
 use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
 use zenoh::Wait;
 
@@ -30,12 +31,13 @@ pub const MESSAGE_ENCODING: &str = "hcswarm-msgpack";
 /// Recording or reading a file failed.
 #[derive(Debug, thiserror::Error)]
 pub enum RecordError {
-    #[error("{path}: {source}")]
+    // The cause is the error's source, which callers print after it.
+    #[error("{path}")]
     Io {
         path: PathBuf,
         source: std::io::Error,
     },
-    #[error("{path}: not a readable MCAP recording: {source}")]
+    #[error("{path}: not a readable MCAP recording")]
     Mcap {
         path: PathBuf,
         source: mcap::McapError,
@@ -64,11 +66,12 @@ fn stamp_of(payload: &[u8]) -> Option<u64> {
         .map(|s| s.stamp_ns)
 }
 
+/// The writer thread's file and bookkeeping.
 struct State {
-    writer: Option<mcap::Writer<BufWriter<std::fs::File>>>,
+    writer: mcap::Writer<BufWriter<std::fs::File>>,
     channels: HashMap<String, u16>,
     sequence: u32,
-    messages: u64,
+    /// The first write error; later messages are not written.
     error: Option<String>,
     deriver: foxglove::Deriver,
     /// The derived channels by topic, and their schemas by name.
@@ -77,18 +80,27 @@ struct State {
 }
 
 impl State {
-    /// Writes the channels derived from one raw message.
-    fn write_derived(
-        &mut self,
-        key: &str,
-        payload: &[u8],
-        log_time: u64,
-    ) -> Result<(), mcap::McapError> {
-        let derived = self.deriver.derive(key, payload);
-        let Some(writer) = self.writer.as_mut() else {
-            return Ok(());
+    /// Writes one received message and the channels derived from it.
+    fn write(&mut self, key: &str, payload: &[u8], log_time: u64) -> Result<(), mcap::McapError> {
+        let channel = match self.channels.get(key) {
+            Some(&id) => id,
+            None => {
+                let id = self
+                    .writer
+                    .add_channel(0, key, MESSAGE_ENCODING, &BTreeMap::new())?;
+                self.channels.insert(key.to_owned(), id);
+                id
+            }
         };
-        for d in derived {
+        self.sequence = self.sequence.wrapping_add(1);
+        let header = MessageHeader {
+            channel_id: channel,
+            sequence: self.sequence,
+            log_time,
+            publish_time: stamp_of(payload).unwrap_or(log_time),
+        };
+        self.writer.write_to_known_channel(&header, payload)?;
+        for d in self.deriver.derive(key, payload) {
             let channel = match self.derived_channels.get(&d.topic) {
                 Some(&id) => id,
                 None => {
@@ -96,7 +108,7 @@ impl State {
                         Some(&id) => id,
                         None => {
                             let text = foxglove::schema(d.schema).unwrap_or("{}");
-                            let id = writer.add_schema(
+                            let id = self.writer.add_schema(
                                 d.schema,
                                 foxglove::SCHEMA_ENCODING,
                                 text.as_bytes(),
@@ -105,7 +117,7 @@ impl State {
                             id
                         }
                     };
-                    let id = writer.add_channel(
+                    let id = self.writer.add_channel(
                         schema,
                         &d.topic,
                         foxglove::JSON_ENCODING,
@@ -122,16 +134,31 @@ impl State {
                 log_time,
                 publish_time: log_time,
             };
-            writer.write_to_known_channel(&header, &d.json)?;
+            self.writer.write_to_known_channel(&header, &d.json)?;
         }
         Ok(())
     }
 }
 
+/// What the subscriber hands the writer thread.
+enum Job {
+    Message {
+        key: String,
+        payload: Vec<u8>,
+        log_time: u64,
+    },
+    Finish,
+}
+
 /// A recorder attached to a swarm; [`Recorder::finish`] closes the file.
+///
+/// The subscriber only stamps and queues each message; a thread of the recorder's own
+/// writes, compresses and derives, so recording adds no work to Zenoh's receive path.
 pub struct Recorder {
     path: PathBuf,
-    state: Arc<Mutex<State>>,
+    jobs: mpsc::Sender<Job>,
+    written: Arc<AtomicU64>,
+    thread: std::thread::JoinHandle<State>,
     subscriber: zenoh::pubsub::Subscriber<()>,
 }
 
@@ -158,6 +185,9 @@ impl Recorder {
             path: path.to_owned(),
             source,
         };
+        if let Some(parent) = path.parent().filter(|p| !p.as_os_str().is_empty()) {
+            std::fs::create_dir_all(parent).map_err(io)?;
+        }
         let file = std::fs::File::create(path).map_err(io)?;
         let writer = mcap::WriteOptions::new()
             .compression(Some(mcap::Compression::Lz4))
@@ -167,17 +197,41 @@ impl Recorder {
                 path: path.to_owned(),
                 source,
             })?;
-        let state = Arc::new(Mutex::new(State {
-            writer: Some(writer),
+        let mut state = State {
+            writer,
             channels: HashMap::new(),
             sequence: 0,
-            messages: 0,
             error: None,
             deriver: foxglove::Deriver::default(),
             derived_channels: HashMap::new(),
             schemas: HashMap::new(),
-        }));
-        let s = state.clone();
+        };
+        let (jobs, queue) = mpsc::channel::<Job>();
+        let written = Arc::new(AtomicU64::new(0));
+        let count = written.clone();
+        let thread = std::thread::Builder::new()
+            .name("hcswarm-recorder".into())
+            .spawn(move || {
+                while let Ok(Job::Message {
+                    key,
+                    payload,
+                    log_time,
+                }) = queue.recv()
+                {
+                    if state.error.is_some() {
+                        continue;
+                    }
+                    match state.write(&key, &payload, log_time) {
+                        Ok(()) => {
+                            count.fetch_add(1, Ordering::Relaxed);
+                        }
+                        Err(e) => state.error = Some(e.to_string()),
+                    }
+                }
+                state
+            })
+            .map_err(io)?;
+        let sender = jobs.clone();
         let subscriber = session
             .declare_subscriber(format!(
                 "{}/{}/**",
@@ -185,85 +239,54 @@ impl Recorder {
                 keys.swarm()
             ))
             .callback(move |sample| {
-                let log_time = now_ns();
-                let payload = sample.payload().to_bytes();
-                let mut s = s.lock().unwrap_or_else(PoisonError::into_inner);
-                let State {
-                    writer,
-                    channels,
-                    sequence,
-                    messages,
-                    error,
-                    ..
-                } = &mut *s;
-                let Some(writer) = writer.as_mut() else {
-                    return;
+                let job = Job::Message {
+                    key: sample.key_expr().as_str().to_owned(),
+                    payload: sample.payload().to_bytes().into_owned(),
+                    log_time: now_ns(),
                 };
-                let key = sample.key_expr().as_str();
-                let channel = match channels.get(key) {
-                    Some(&id) => id,
-                    None => match writer.add_channel(0, key, MESSAGE_ENCODING, &BTreeMap::new()) {
-                        Ok(id) => {
-                            channels.insert(key.to_owned(), id);
-                            id
-                        }
-                        Err(e) => {
-                            error.get_or_insert(e.to_string());
-                            return;
-                        }
-                    },
-                };
-                *sequence = sequence.wrapping_add(1);
-                let header = MessageHeader {
-                    channel_id: channel,
-                    sequence: *sequence,
-                    log_time,
-                    publish_time: stamp_of(&payload).unwrap_or(log_time),
-                };
-                match writer.write_to_known_channel(&header, &payload) {
-                    Ok(()) => *messages += 1,
-                    Err(e) => {
-                        error.get_or_insert(e.to_string());
-                    }
-                }
-                if let Err(e) = s.write_derived(key, &payload, log_time) {
-                    s.error.get_or_insert(e.to_string());
-                }
+                let _ = sender.send(job);
             })
             .wait()
             .map_err(|e| RecordError::Zenoh(e.to_string()))?;
         Ok(Self {
             path: path.to_owned(),
-            state,
+            jobs,
+            written,
+            thread,
             subscriber,
         })
     }
 
     /// Messages written so far.
     pub fn messages(&self) -> u64 {
-        self.state
-            .lock()
-            .unwrap_or_else(PoisonError::into_inner)
-            .messages
+        self.written.load(Ordering::Relaxed)
     }
 
-    /// Stops recording and writes the summary; the first write error, if any, fails it.
+    /// Stops recording, writes what is queued and the summary; the first write error, if
+    /// any, fails it.
     pub fn finish(self) -> Result<RecordingSummary, RecordError> {
         let _ = self.subscriber.undeclare().wait();
-        let mut state = self.state.lock().unwrap_or_else(PoisonError::into_inner);
-        if let Some(mut writer) = state.writer.take() {
-            writer.finish().map_err(|source| RecordError::Mcap {
-                path: self.path.clone(),
-                source,
-            })?;
-        }
-        if let Some(e) = state.error.take() {
+        let _ = self.jobs.send(Job::Finish);
+        let state = self.thread.join().map_err(|_| {
+            RecordError::Config(format!(
+                "{}: the recorder's writer panicked",
+                self.path.display()
+            ))
+        })?;
+        let State {
+            mut writer, error, ..
+        } = state;
+        writer.finish().map_err(|source| RecordError::Mcap {
+            path: self.path.clone(),
+            source,
+        })?;
+        drop(writer);
+        if let Some(e) = error {
             return Err(RecordError::Config(format!(
                 "{}: a message could not be written: {e}",
                 self.path.display()
             )));
         }
-        drop(state);
         summarize(&self.path)
     }
 }

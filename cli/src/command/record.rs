@@ -109,6 +109,8 @@ pub fn run_replay(args: ReplayArgs) -> Result<()> {
         println!("the recorded trajectory is reproduced bit for bit");
         return Ok(());
     }
+    // A missing or unreadable file is refused before joining the swarm.
+    summarize(&args.file)?;
     let session =
         open_session(&args.zenoh.endpoints()).map_err(|e| anyhow::anyhow!("zenoh: {e}"))?;
     let published = replay(&session, &args.file, args.speed)?;

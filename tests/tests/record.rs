@@ -132,7 +132,7 @@ fn a_recorded_ten_robot_run_loses_nothing_and_re_runs_bit_for_bit() {
         serde_json::from_slice::<serde_json::Value>(&message.data).unwrap();
     }
     println!(
-        "{} bytes for {} robot-minutes of lock-step: {:.0} KiB per robot-minute of control at 10 Hz",
+        "{} bytes for {:.1} robot-minutes of lock-step: {:.0} KiB per robot-minute of control at 10 Hz",
         bytes.len(),
         10.0 * steps as f64 * task.control_period_s as f64 / 60.0,
         bytes.len() as f64 / 1024.0 / (10.0 * steps as f64 * task.control_period_s as f64 / 60.0)

@@ -226,6 +226,12 @@ pub struct ConsensusConfig {
     pub lr: f64,
     /// Passes of the DINO loss over each rollout's stored batch, after the PPO epochs.
     pub epochs: usize,
+    /// Minibatches (student steps) per pass; the teacher's EMA schedule counts these steps.
+    pub minibatches: usize,
+    /// Control: the students stay at their seeded random start and no DINO step runs, so a
+    /// layer's class is a fixed hash of the robot's history (the network is unchanged).
+    /// With `classes = 1`, the other control, the consensus is a constant.
+    pub frozen_students: bool,
 }
 
 impl Default for ConsensusConfig {
@@ -243,6 +249,8 @@ impl Default for ConsensusConfig {
             teacher_momentum: 0.996,
             lr: 5e-4,
             epochs: 1,
+            minibatches: 16,
+            frozen_students: false,
         }
     }
 }
@@ -511,6 +519,7 @@ impl ConsensusConfig {
             ("heads", self.heads, 64),
             ("hidden", self.hidden, 4096),
             ("epochs", self.epochs, 100),
+            ("minibatches", self.minibatches, 4096),
         ] {
             if !(1..=max).contains(&v) {
                 return bad(format!("consensus.{name} must be 1 to {max}, got {v}"));

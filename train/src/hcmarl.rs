@@ -297,21 +297,33 @@ impl Consensus {
         layer_input(&self.config, self.obs_dim, histories, rows, m)
     }
 
-    /// DINO passes over a rollout's stored histories (its `S` environment steps of `N` robots),
-    /// each minibatch's gradient on `shards` threads. `progress` in [0, 1] sets the teacher
-    /// momentum.
+    /// DINO passes over a rollout's stored histories (its `S` environment steps of `N` robots):
+    /// `consensus.epochs` passes of `consensus.minibatches` student steps, each minibatch's
+    /// gradient on `shards` threads. The teacher momentum follows its cosine schedule over
+    /// the run's student steps: from `progress` (this update's start, in [0, 1]) to
+    /// `progress_end` (the next update's) across this update's steps. Frozen students
+    /// (a control) take no step.
     pub fn train_builders(
         &mut self,
         rollout: &crate::rollout::Rollout,
-        minibatches: usize,
         progress: f64,
+        progress_end: f64,
         shards: usize,
         rng: &mut ChaCha8Rng,
         device: &Device,
     ) -> DinoFigures {
-        let (histories, samples, agents) = (&rollout.histories, rollout.len(), rollout.agents);
         let c = self.config.clone();
-        let momentum = teacher_momentum(c.teacher_momentum, progress);
+        if c.frozen_students {
+            return DinoFigures {
+                loss: f64::NAN,
+                teacher_momentum: f64::NAN,
+            };
+        }
+        let (histories, samples, agents) = (&rollout.histories, rollout.len(), rollout.agents);
+        let minibatches = c.minibatches.clamp(1, samples.max(1));
+        let steps = (c.epochs * minibatches).max(1);
+        let mut step = 0usize;
+        let mut momentum = teacher_momentum(c.teacher_momentum, progress);
         let (h, d) = (self.history(), self.obs_dim);
         let per_sample = agents * h * d;
         let mut order: Vec<usize> = (0..samples).collect();
@@ -373,6 +385,9 @@ impl Consensus {
                     }
                 }
                 batches += 1;
+                let at = progress + (progress_end - progress) * step as f64 / steps as f64;
+                momentum = teacher_momentum(c.teacher_momentum, at);
+                step += 1;
                 let students = self.student_optim.step(c.lr, students, grads);
                 for (i, student) in students.layers.iter().enumerate() {
                     ema(&mut self.teachers[i], &student.to_bundle(), momentum);
@@ -621,6 +636,7 @@ mod tests {
         let config = ConsensusConfig {
             layers: 2,
             stride: 2,
+            minibatches: 1,
             ..ConsensusConfig::default()
         };
         let device = Device::flex().autodiff();
@@ -646,7 +662,7 @@ mod tests {
         let attention_before = consensus.attention().values();
         let progress = 0.25;
         let mut step_rng = crate::nets::init_rng(5);
-        consensus.train_builders(&rollout, 1, progress, 2, &mut step_rng, &device);
+        consensus.train_builders(&rollout, progress, 0.5, 2, &mut step_rng, &device);
         let momentum = teacher_momentum(config.teacher_momentum, progress);
         let rows = samples * agents;
         for l in 0..config.layers {
@@ -694,5 +710,82 @@ mod tests {
     fn first_maximum_wins_ties() {
         assert_eq!(first_argmax(&[0.5, 2.0, 2.0, 1.0]), 1);
         assert_eq!(first_argmax(&[3.0, 3.0]), 0);
+    }
+
+    fn builder_rollout(config: &ConsensusConfig) -> crate::rollout::Rollout {
+        let (samples, agents, h) = (8, 3, config.history());
+        let mut rollout =
+            crate::rollout::Rollout::new(1, samples, agents, 5, 1, Some((h, config.layers)));
+        rollout
+            .histories
+            .iter_mut()
+            .enumerate()
+            .for_each(|(i, v)| *v = ((i * 7 % 11) as f32 / 5.0) - 1.0);
+        rollout
+    }
+
+    #[test]
+    fn the_teacher_momentum_follows_the_student_steps_across_an_update() {
+        let config = ConsensusConfig {
+            layers: 2,
+            stride: 2,
+            minibatches: 4,
+            ..ConsensusConfig::default()
+        };
+        let device = Device::flex().autodiff();
+        let mut consensus = Consensus::new(&config, 5, &mut crate::nets::init_rng(1), &device);
+        let rollout = builder_rollout(&config);
+        let figures = consensus.train_builders(
+            &rollout,
+            0.2,
+            0.6,
+            1,
+            &mut crate::nets::init_rng(2),
+            &device,
+        );
+        // The last of four steps moves the teacher with the momentum 3/4 of the way on.
+        let want = teacher_momentum(config.teacher_momentum, 0.2 + 0.4 * 0.75);
+        assert!(
+            (figures.teacher_momentum - f64::from(want)).abs() < 1e-6,
+            "{figures:?}"
+        );
+        assert!(figures.loss.is_finite());
+    }
+
+    #[test]
+    fn frozen_students_never_move() {
+        let config = ConsensusConfig {
+            layers: 2,
+            stride: 2,
+            frozen_students: true,
+            ..ConsensusConfig::default()
+        };
+        let device = Device::flex().autodiff();
+        let mut consensus = Consensus::new(&config, 5, &mut crate::nets::init_rng(1), &device);
+        let before: Vec<Mlp> = consensus
+            .students()
+            .layers
+            .iter()
+            .map(MlpNet::to_bundle)
+            .collect();
+        let teachers = consensus.teachers.clone();
+        let rollout = builder_rollout(&config);
+        let figures = consensus.train_builders(
+            &rollout,
+            0.0,
+            1.0,
+            1,
+            &mut crate::nets::init_rng(2),
+            &device,
+        );
+        let after: Vec<Mlp> = consensus
+            .students()
+            .layers
+            .iter()
+            .map(MlpNet::to_bundle)
+            .collect();
+        assert_eq!(after, before);
+        assert_eq!(consensus.teachers, teachers);
+        assert!(figures.loss.is_nan());
     }
 }

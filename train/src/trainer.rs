@@ -460,10 +460,11 @@ impl Trainer {
                 r.layers,
                 consensus.config.classes,
             );
+            let progress_end = (self.update + 1) as f64 / self.config.updates().max(1) as f64;
             let dino = consensus.train_builders(
                 r,
-                self.config.minibatches,
                 progress,
+                progress_end.min(1.0),
                 self.config.threads,
                 &mut rng,
                 &self.device,

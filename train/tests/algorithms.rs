@@ -130,10 +130,11 @@ fn worst(a: &[f32], b: &[f32]) -> f32 {
         .fold(0.0, f32::max)
 }
 
-#[test]
-fn hcmarl_bundle_reproduces_the_trainer_in_tract_across_episode_starts() {
+/// Trains `config` (HC-MARL) briefly, exports it, and checks the bundle's consensus and
+/// actor reproduce the trainer's in tract over episodes; the classes and consensus vectors
+/// tract gave.
+fn hcmarl_parity(config: TrainConfig) -> (std::collections::BTreeSet<u8>, Vec<Vec<f32>>) {
     let dir = tempfile::tempdir().unwrap();
-    let config = small(Algorithm::Hcmarl, 8 * 16 * 3);
     let summary = train(config.clone(), dir.path(), false, device(), &mut |_, _| {}).unwrap();
     let ckpt = Checkpoint::load(dir.path()).unwrap();
     let files = hcswarm_bundle::read_bundle(&summary.bundle_dir).unwrap();
@@ -159,6 +160,7 @@ fn hcmarl_bundle_reproduces_the_trainer_in_tract_across_episode_starts() {
     let nets = ckpt.acting();
     let mut histories = vec![ObservationHistory::new(); n];
     let mut seen_classes = std::collections::BTreeSet::new();
+    let mut consensus_vectors = Vec::new();
     for (episode, step, obs) in observation_stream(Task::Rendezvous) {
         let mut flat = Vec::new();
         for (i, history) in histories.iter_mut().enumerate() {
@@ -176,6 +178,7 @@ fn hcmarl_bundle_reproduces_the_trainer_in_tract_across_episode_starts() {
         assert_eq!(classes, trainer_out.classes, "classes at {episode}/{step}");
         seen_classes.extend(classes.iter().copied());
         let c_att = floats(&out[0]);
+        consensus_vectors.push(c_att.clone());
         let d = worst(&c_att, &trainer_out.consensus);
         assert!(d <= 1e-5, "consensus differs by {d} at {episode}/{step}");
         let action = actor
@@ -184,9 +187,36 @@ fn hcmarl_bundle_reproduces_the_trainer_in_tract_across_episode_starts() {
         let d = worst(&floats(&action[0]), &trainer_out.means);
         assert!(d <= 1e-5, "actions differ by {d} at {episode}/{step}");
     }
+    (seen_classes, consensus_vectors)
+}
+
+#[test]
+fn hcmarl_bundle_reproduces_the_trainer_in_tract_across_episode_starts() {
+    let (classes, _) = hcmarl_parity(small(Algorithm::Hcmarl, 8 * 16 * 3));
     assert!(
-        seen_classes.len() > 1,
+        classes.len() > 1,
         "the comparison should see more than one class"
+    );
+}
+
+#[test]
+fn the_controls_train_and_export_bundles_that_match_the_trainer() {
+    // One class: the consensus tract computes is one constant vector.
+    let mut constant = small(Algorithm::Hcmarl, 8 * 16 * 3);
+    constant.consensus.classes = 1;
+    let (classes, vectors) = hcmarl_parity(constant);
+    assert_eq!(classes.into_iter().collect::<Vec<_>>(), [0]);
+    assert!(
+        vectors.iter().all(|v| worst(v, &vectors[0]) == 0.0),
+        "K = 1 must give one consensus"
+    );
+    // Frozen random students: still a function of the history, several classes.
+    let mut frozen = small(Algorithm::Hcmarl, 8 * 16 * 3);
+    frozen.consensus.frozen_students = true;
+    let (classes, _) = hcmarl_parity(frozen);
+    assert!(
+        classes.len() > 1,
+        "frozen students still hash histories into classes"
     );
 }
 
@@ -265,7 +295,7 @@ fn hcmarl_and_happo_checkpoints_resume_their_whole_state() {
 }
 
 #[test]
-fn consensus_uses_several_classes_agreeing_above_chance_and_is_constant_at_k1() {
+fn consensus_uses_several_classes_agreeing_above_chance() {
     let run = |classes: usize, updates: u64| {
         let config = TrainConfig {
             algo: Algorithm::Hcmarl,
@@ -294,26 +324,5 @@ fn consensus_uses_several_classes_agreeing_above_chance_and_is_constant_at_k1() 
         "agreement {} vs chance {}",
         m.agreement,
         m.agreement_chance
-    );
-
-    let (trainer, m) = run(1, 4);
-    assert_eq!(m.classes_used, 1.0);
-    let nets = trainer.acting();
-    let stream = observation_stream(Task::Rendezvous);
-    let h = trainer.config().consensus.history();
-    let od = stream[0].2.len() / 3;
-    let mut histories = vec![ObservationHistory::new(); 3];
-    let mut seen: Vec<Vec<f32>> = Vec::new();
-    for (episode, step, obs) in &stream {
-        let mut flat = Vec::new();
-        for (i, history) in histories.iter_mut().enumerate() {
-            history.push(*episode, *step, &obs[i * od..(i + 1) * od], h);
-            history.extend_into(&mut flat);
-        }
-        seen.push(nets.act(obs, &flat, 3, 3).consensus);
-    }
-    assert!(
-        seen.iter().all(|c| worst(c, &seen[0]) == 0.0),
-        "K = 1 must give one consensus"
     );
 }

@@ -784,3 +784,115 @@ fn bundled_models_load_and_solve_their_task() {
     }
     assert!(checked >= 2, "the trained bundles are in models/");
 }
+
+#[test]
+fn an_experiment_spec_runs_its_arms_stage_by_stage() {
+    let dir = tempfile::tempdir().unwrap();
+    let configs = dir.path().join("configs");
+    std::fs::create_dir(&configs).unwrap();
+    std::fs::write(
+        configs.join("rendezvous.toml"),
+        "envs = 8\nrollout = 16\nepochs = 1\neval_episodes = 2\n",
+    )
+    .unwrap();
+    let runs = dir.path().join("runs");
+    let archive = dir.path().join("results/runs");
+    let spec = dir.path().join("spec.toml");
+    let write_spec = |extra: &str| {
+        std::fs::write(
+            &spec,
+            format!(
+                r#"runs = "{}"
+archive = "{}"
+configs = "{}"
+
+[arms.mappo]
+algo = "mappo"
+
+[arms.hcmarl-k1]
+algo = "hcmarl"
+set = {{ consensus = {{ classes = 1, hidden = 8 }} }}
+{extra}
+[[stage]]
+name = "first"
+settings = ["rendezvous:2:256"]
+arms = ["hcmarl-k1", "mappo"]
+seeds = [1]
+
+[[stage]]
+name = "second"
+settings = ["rendezvous:2:256"]
+arms = ["mappo"]
+seeds = [1, 2]
+"#,
+                runs.display(),
+                archive.display(),
+                configs.display()
+            ),
+        )
+        .unwrap();
+    };
+    write_spec("");
+    let spec_arg = spec.to_str().unwrap();
+    let out = hcswarm(&["experiment", "--spec", spec_arg, "--dry-run"]);
+    assert_success(&out);
+    let plan = String::from_utf8_lossy(&out.stdout).into_owned();
+    // In stage order, a run two stages name listed once.
+    let listed: Vec<&str> = plan
+        .lines()
+        .filter(|l| l.starts_with("rendezvous-2/"))
+        .map(|l| l.split_whitespace().next().unwrap())
+        .collect();
+    assert_eq!(
+        listed,
+        [
+            "rendezvous-2/hcmarl-k1-s1",
+            "rendezvous-2/mappo-s1",
+            "rendezvous-2/mappo-s2"
+        ],
+        "{plan}"
+    );
+    assert!(
+        plan.contains("3 run(s) to train or resume: 768 env-steps left"),
+        "{plan}"
+    );
+    assert!(!runs.exists(), "a dry run trains nothing");
+
+    let out = hcswarm(&["experiment", "--spec", spec_arg]);
+    assert_success(&out);
+    // The arm's changes are in the archived run's config, over the task's base config.
+    let config =
+        std::fs::read_to_string(archive.join("rendezvous-2/hcmarl-k1-s1/config.toml")).unwrap();
+    let config: toml::Table = toml::from_str(&config).unwrap();
+    assert_eq!(config["algo"].as_str(), Some("hcmarl"));
+    assert_eq!(config["envs"].as_integer(), Some(8));
+    assert_eq!(config["consensus"]["classes"].as_integer(), Some(1));
+    assert_eq!(config["consensus"]["hidden"].as_integer(), Some(8));
+    let table = std::fs::read_to_string(dir.path().join("results/results.md")).unwrap();
+    assert!(
+        table.contains("| rendezvous-2 | hcmarl-k1 | 1 |"),
+        "{table}"
+    );
+    assert!(table.contains("| rendezvous-2 | mappo | 2 |"), "{table}");
+    // Now everything is archived, and the plan estimates from what was measured.
+    let out = hcswarm(&["experiment", "--spec", spec_arg, "--dry-run"]);
+    let plan = String::from_utf8_lossy(&out.stdout).into_owned();
+    assert!(plan.contains("0 run(s) to train or resume"), "{plan}");
+
+    // A stage naming an arm that is not defined, or an arm whose changes do not parse, is
+    // refused before anything runs.
+    write_spec(
+        "[[stage]]\nname = \"x\"\nsettings = [\"rendezvous:2:256\"]\narms = [\"nope\"]\nseeds = [1]\n",
+    );
+    let out = hcswarm(&["experiment", "--spec", spec_arg, "--dry-run"]);
+    assert!(!out.status.success());
+    assert!(
+        stderr(&out).contains("names arm \"nope\""),
+        "{}",
+        stderr(&out)
+    );
+    write_spec("[arms.bad]\nalgo = \"hcmarl\"\nset = { consensus = { clases = 2 } }\n");
+    let out = hcswarm(&["experiment", "--spec", spec_arg, "--dry-run"]);
+    assert!(!out.status.success());
+    assert!(stderr(&out).contains("arm bad"), "{}", stderr(&out));
+}

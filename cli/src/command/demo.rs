@@ -409,11 +409,15 @@ fn run_stack(args: &DemoArgs) -> Result<()> {
     );
     println!("|---|---|---|---|---|---|---|---|---|");
     let completed = node.episodes.iter().filter(|e| e.success).count();
-    let mean_steps = node.episodes.iter().map(|e| e.steps as f64).sum::<f64>()
-        / node.episodes.len().max(1) as f64;
+    let mean_steps = if node.episodes.is_empty() {
+        "-".to_owned()
+    } else {
+        let sum: f64 = node.episodes.iter().map(|e| f64::from(e.steps)).sum();
+        format!("{:.1}", sum / node.episodes.len() as f64)
+    };
     let collisions: u32 = node.episodes.iter().map(|e| e.collisions).sum();
     println!(
-        "| {} | {completed} | {mean_steps:.1} | {collisions} | {} | {ticks} | {interventions} | {stopped} | {:.1} s |",
+        "| {} | {completed} | {mean_steps} | {collisions} | {} | {ticks} | {interventions} | {stopped} | {:.1} s |",
         node.episodes.len(),
         node.late_ticks,
         wall.as_secs_f64()

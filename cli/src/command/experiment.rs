@@ -28,6 +28,11 @@ pub const EVAL_SEED: u64 = 1;
 
 #[derive(Args, Debug)]
 pub struct ExperimentArgs {
+    /// The whole protocol in one file (experiments/paper.toml): arms (an algorithm and its
+    /// config changes, e.g. HC-MARL's controls), and stages of settings x arms x seeds run
+    /// in order. Without it the flags below make one stage of plain algorithms.
+    #[arg(long, conflicts_with_all = ["settings", "seeds", "algos"])]
+    pub spec: Option<PathBuf>,
     /// Settings as TASK:ROBOTS:ENV_STEPS; every algorithm and seed gets the same budget.
     #[arg(default_values = [
         "rendezvous:3:2000000",
@@ -118,9 +123,211 @@ pub struct RunResult {
     pub success_safe: f64,
 }
 
+/// An experiment's protocol (`--spec FILE`, TOML): where runs and results go, the arms,
+/// and the stages in the order they run.
+#[derive(Clone, Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Spec {
+    /// Training runs' directory (relative paths are from where `hcswarm experiment` runs).
+    pub runs: PathBuf,
+    /// Archive of finished runs; results.md, results.json and the curves go in its parent.
+    pub archive: PathBuf,
+    /// Per-task base configs (TASK.toml).
+    #[serde(default = "default_configs")]
+    pub configs: PathBuf,
+    /// Arms by name (the name is the run's directory prefix: `ARM-sSEED`).
+    pub arms: BTreeMap<String, Arm>,
+    /// Stages, run in this order; a run named by two stages trains once.
+    pub stage: Vec<Stage>,
+    /// Further archives whose runs' measured wall time estimates the time left (after the
+    /// spec's own archive).
+    #[serde(default)]
+    pub estimate_from: Vec<PathBuf>,
+}
+
+fn default_configs() -> PathBuf {
+    PathBuf::from("train/configs")
+}
+
+/// One arm: an algorithm and changes to the task's base config (any `TrainConfig` keys,
+/// e.g. `set = { consensus = { classes = 1 } }`), the same in every setting.
+#[derive(Clone, Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Arm {
+    pub algo: Algorithm,
+    #[serde(default)]
+    pub set: toml::Table,
+}
+
+/// One stage: every arm on every setting with every seed.
+#[derive(Clone, Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Stage {
+    pub name: String,
+    /// `TASK:ROBOTS:ENV_STEPS`.
+    pub settings: Vec<String>,
+    pub arms: Vec<String>,
+    pub seeds: Vec<u64>,
+}
+
+/// One run of the protocol.
+#[derive(Clone, Debug, PartialEq)]
+pub struct PlannedRun {
+    pub stage: String,
+    pub setting: Setting,
+    pub arm: String,
+    pub algo: Algorithm,
+    pub seed: u64,
+    /// `SETTING/ARM-sSEED`, its directory under the runs and the archive.
+    pub name: String,
+}
+
+impl Spec {
+    /// Reads and checks a spec file: every stage's settings parse and names known arms, and
+    /// every arm's changes give a valid config.
+    pub fn read(path: &Path) -> Result<Self> {
+        let text = std::fs::read_to_string(path)
+            .with_context(|| format!("reading the experiment spec {}", path.display()))?;
+        let spec: Spec =
+            toml::from_str(&text).with_context(|| format!("parsing {}", path.display()))?;
+        for (name, arm) in &spec.arms {
+            hcswarm_core::check_chunk("arm name", name)?;
+            // Any setting will do: the changes must give a valid config on their own.
+            let probe = Setting {
+                task: Task::Rendezvous,
+                agents: 3,
+                steps: 1 << 30,
+            };
+            spec.config(&probe, arm, 1)
+                .with_context(|| format!("{}: arm {name}", path.display()))?;
+        }
+        for stage in &spec.stage {
+            for arm in &stage.arms {
+                anyhow::ensure!(
+                    spec.arms.contains_key(arm),
+                    "{}: stage {} names arm {arm:?}, which [arms] does not define",
+                    path.display(),
+                    stage.name
+                );
+            }
+            for setting in &stage.settings {
+                setting.parse::<Setting>().map_err(|e| {
+                    anyhow::anyhow!("{}: stage {}: {e}", path.display(), stage.name)
+                })?;
+            }
+        }
+        Ok(spec)
+    }
+
+    /// The one-stage protocol of the command-line flags.
+    fn of_flags(args: &ExperimentArgs) -> Self {
+        Spec {
+            runs: args.runs.clone(),
+            archive: args.archive.clone(),
+            configs: args.configs.clone(),
+            arms: args
+                .algos
+                .iter()
+                .map(|&algo| {
+                    (
+                        algo.name().to_owned(),
+                        Arm {
+                            algo,
+                            set: toml::Table::new(),
+                        },
+                    )
+                })
+                .collect(),
+            stage: vec![Stage {
+                name: "comparison".into(),
+                settings: args
+                    .settings
+                    .iter()
+                    .map(|s| format!("{}:{}:{}", s.task, s.agents, s.steps))
+                    .collect(),
+                arms: args.algos.iter().map(|a| a.name().to_owned()).collect(),
+                seeds: args.seeds.clone(),
+            }],
+            estimate_from: Vec::new(),
+        }
+    }
+
+    /// Every run in training order: stage by stage, per setting seed by seed, every arm of
+    /// a seed before the next seed (the first seeds of every arm finish first).
+    pub fn runs(&self) -> Vec<PlannedRun> {
+        let mut seen = std::collections::BTreeSet::new();
+        let mut runs = Vec::new();
+        for stage in &self.stage {
+            for setting in &stage.settings {
+                let Ok(setting) = setting.parse::<Setting>() else {
+                    continue;
+                };
+                for &seed in &stage.seeds {
+                    for arm in &stage.arms {
+                        let Some(a) = self.arms.get(arm) else {
+                            continue;
+                        };
+                        let name = format!("{setting}/{arm}-s{seed}");
+                        if seen.insert(name.clone()) {
+                            runs.push(PlannedRun {
+                                stage: stage.name.clone(),
+                                setting,
+                                arm: arm.clone(),
+                                algo: a.algo,
+                                seed,
+                                name,
+                            });
+                        }
+                    }
+                }
+            }
+        }
+        runs
+    }
+
+    /// The config of `arm` on `setting` with `seed`: the task's base config, the arm's
+    /// changes, then algorithm, task, robots, seed and budget.
+    pub fn config(&self, setting: &Setting, arm: &Arm, seed: u64) -> Result<TrainConfig> {
+        let task_file = self.configs.join(format!("{}.toml", setting.task));
+        let mut table = if task_file.exists() {
+            let text = std::fs::read_to_string(&task_file)
+                .with_context(|| format!("reading {}", task_file.display()))?;
+            toml::from_str::<toml::Table>(&text)
+                .with_context(|| format!("parsing {}", task_file.display()))?
+        } else {
+            toml::Table::new()
+        };
+        merge(&mut table, &arm.set);
+        let mut config = TrainConfig::from_toml_str(&toml::to_string(&table)?)?;
+        config.algo = arm.algo;
+        config.task = setting.task;
+        config.agents = setting.agents;
+        config.seed = seed;
+        config.steps = setting.steps;
+        config.validate()?;
+        Ok(config)
+    }
+}
+
+/// `changes` into `base`, tables key by key (a nested table changes only the keys it names).
+fn merge(base: &mut toml::Table, changes: &toml::Table) {
+    for (key, value) in changes {
+        match (base.get_mut(key), value) {
+            (Some(toml::Value::Table(b)), toml::Value::Table(c)) => merge(b, c),
+            _ => {
+                base.insert(key.clone(), value.clone());
+            }
+        }
+    }
+}
+
 pub fn run(args: ExperimentArgs) -> Result<()> {
+    let spec = match &args.spec {
+        Some(path) => Spec::read(path)?,
+        None => Spec::of_flags(&args),
+    };
     if args.dry_run {
-        println!("{}", plan(&args));
+        println!("{}", plan(&spec));
         return Ok(());
     }
     let mut failed = Vec::new();
@@ -128,31 +335,31 @@ pub fn run(args: ExperimentArgs) -> Result<()> {
     if !args.no_train {
         // What finished before (an earlier call stopped between training and archiving) is
         // archived before anything trains.
-        archived += refresh(&args)?.0;
-        if !args.configs.is_dir() {
+        archived += refresh(&spec)?.0;
+        if !spec.configs.is_dir() {
             tracing::warn!(
                 "no per-task settings at {}: every run trains with the default config",
-                args.configs.display()
+                spec.configs.display()
             );
         }
-        for (setting, seed, algo, run) in runs(&args) {
-            match train_run(&args, &setting, algo, seed, &run) {
+        for planned in spec.runs() {
+            match train_run(&spec, &planned) {
                 // Archived and tabulated at once, so a finished run survives whatever stops
                 // the ones after it.
-                Ok(true) => archived += refresh(&args)?.0,
+                Ok(true) => archived += refresh(&spec)?.0,
                 Ok(false) => {}
                 Err(e) => {
-                    eprintln!("{run}: failed: {e:#}");
-                    failed.push(run);
+                    eprintln!("{}: failed: {e:#}", planned.name);
+                    failed.push(planned.name);
                 }
             }
         }
     }
-    let (now, table) = refresh(&args)?;
+    let (now, table) = refresh(&spec)?;
     println!(
         "archived {} run(s); {}:\n{table}",
         archived + now,
-        results_dir(&args.archive).join("results.md").display()
+        results_dir(&spec.archive).join("results.md").display()
     );
     if !failed.is_empty() {
         bail!("{} run(s) failed: {}", failed.len(), failed.join(", "));
@@ -162,44 +369,30 @@ pub fn run(args: ExperimentArgs) -> Result<()> {
 
 /// Archives the finished runs not archived yet, redraws the curves and rewrites the table;
 /// returns how many runs it archived, and the table.
-fn refresh(args: &ExperimentArgs) -> Result<(usize, String)> {
-    let archived = archive_finished(&args.runs, &args.archive)?;
-    let out = results_dir(&args.archive);
-    redraw_curves(&args.archive, &out)?;
-    Ok((archived, write_results(&args.archive, &out)?))
+fn refresh(spec: &Spec) -> Result<(usize, String)> {
+    let archived = archive_finished(&spec.runs, &spec.archive)?;
+    let out = results_dir(&spec.archive);
+    redraw_curves(&spec.archive, &out)?;
+    Ok((archived, write_results(&spec.archive, &out)?))
 }
 
 /// Trains one run unless it is finished (archived, or with an `eval.json`); resumes it from
 /// its checkpoint when it was interrupted. Returns whether it trained.
-fn train_run(
-    args: &ExperimentArgs,
-    setting: &Setting,
-    algo: Algorithm,
-    seed: u64,
-    run: &str,
-) -> Result<bool> {
-    let dir = args.runs.join(run);
+fn train_run(spec: &Spec, planned: &PlannedRun) -> Result<bool> {
+    let run = planned.name.as_str();
+    let dir = spec.runs.join(run);
     let busy = || {
         println!("== {run}: another process is training it; skipped");
         Ok(false)
     };
-    let state = run_state(args, run);
+    let state = run_state(spec, run);
     match state {
         RunState::Archived | RunState::Finished => return Ok(false),
         RunState::Busy => return busy(),
         RunState::Interrupted { .. } | RunState::Missing => {}
     }
-    let task_file = args.configs.join(format!("{}.toml", setting.task));
-    let mut config = if task_file.exists() {
-        TrainConfig::from_toml_file(&task_file)?
-    } else {
-        TrainConfig::default()
-    };
-    config.algo = algo;
-    config.task = setting.task;
-    config.agents = setting.agents;
-    config.seed = seed;
-    config.steps = setting.steps;
+    let task_file = spec.configs.join(format!("{}.toml", planned.setting.task));
+    let config = spec.config(&planned.setting, &spec.arms[&planned.arm], planned.seed)?;
     let resume = matches!(state, RunState::Interrupted { .. });
     println!(
         "== {run}: {} {}",
@@ -247,9 +440,9 @@ enum RunState {
     Busy,
 }
 
-fn run_state(args: &ExperimentArgs, run: &str) -> RunState {
-    let dir = args.runs.join(run);
-    if args.archive.join(run).join("summary.json").exists() {
+fn run_state(spec: &Spec, run: &str) -> RunState {
+    let dir = spec.runs.join(run);
+    if spec.archive.join(run).join("summary.json").exists() {
         RunState::Archived
     } else if hcswarm_train::run::is_training(&dir) {
         RunState::Busy
@@ -269,25 +462,97 @@ fn run_state(args: &ExperimentArgs, run: &str) -> RunState {
     }
 }
 
-/// The comparison's runs in training order (setting, seed, algorithm), each with its name
-/// `SETTING/ALGO-sSEED`.
-fn runs(args: &ExperimentArgs) -> impl Iterator<Item = (Setting, u64, Algorithm, String)> + '_ {
-    args.settings.iter().flat_map(move |&setting| {
-        args.seeds.iter().flat_map(move |&seed| {
-            args.algos.iter().map(move |&algo| {
-                let run = format!("{setting}/{}-s{seed}", algo.name());
-                (setting, seed, algo, run)
-            })
-        })
-    })
+/// Seconds per env-step of `planned`, measured on archived runs: the same setting and arm,
+/// else the same arm on any setting, else any run of the same algorithm, scaled by the
+/// team size (a step of N robots costs about N robot-steps). `None` with nothing measured.
+fn seconds_per_env_step(archives: &[&Path], planned: &PlannedRun) -> Option<f64> {
+    let mut same_setting = Vec::new();
+    let mut same_arm = Vec::new();
+    let mut same_algo = Vec::new();
+    let settings = archives.iter().flat_map(|a| subdirs(a).unwrap_or_default());
+    for setting in settings {
+        let setting_name = dir_name(&setting);
+        let Some(agents) = setting_name
+            .rsplit_once('-')
+            .and_then(|(_, n)| n.parse::<f64>().ok())
+        else {
+            continue;
+        };
+        for run in subdirs(&setting).unwrap_or_default() {
+            let Ok(text) = std::fs::read_to_string(run.join("summary.json")) else {
+                continue;
+            };
+            let Ok(r) = serde_json::from_str::<RunResult>(&text) else {
+                continue;
+            };
+            if r.env_steps == 0 {
+                continue;
+            }
+            let per_robot_step = r.wall_s / r.env_steps as f64 / agents;
+            let run_name = dir_name(&run);
+            let arm = run_name
+                .rsplit_once("-s")
+                .map_or(run_name.as_str(), |(a, _)| a);
+            let algo = std::fs::read_to_string(run.join("config.toml"))
+                .ok()
+                .and_then(|t| TrainConfig::from_toml_str(&t).ok())
+                .map(|c| c.algo);
+            if setting_name == planned.setting.to_string() && arm == planned.arm {
+                same_setting.push(per_robot_step);
+            } else if arm == planned.arm {
+                same_arm.push(per_robot_step);
+            } else if algo == Some(planned.algo) {
+                same_algo.push(per_robot_step);
+            }
+        }
+    }
+    let pick = [same_setting, same_arm, same_algo]
+        .into_iter()
+        .find(|v| !v.is_empty())?;
+    Some(mean(&pick) * planned.setting.agents as f64)
 }
 
-/// What a call would do, one line per run, and the env-steps left to train; changes nothing.
-fn plan(args: &ExperimentArgs) -> String {
+fn hours(seconds: f64) -> String {
+    if seconds < 3600.0 {
+        format!("{:.0} min", seconds / 60.0)
+    } else {
+        format!("{:.1} h", seconds / 3600.0)
+    }
+}
+
+/// What a call would do, one line per run with the time left estimated from measured
+/// throughput, a total per stage, and the env-steps left; changes nothing.
+fn plan(spec: &Spec) -> String {
     let mut lines = Vec::new();
     let (mut to_train, mut left) = (0, 0u64);
-    for (setting, _, _, run) in runs(args) {
-        let what = match run_state(args, &run) {
+    let (mut total_s, mut unknown) = (0.0, 0usize);
+    let mut stage_s: Vec<(String, f64, usize)> = Vec::new();
+    let mut archives = vec![spec.archive.as_path()];
+    archives.extend(spec.estimate_from.iter().map(PathBuf::as_path));
+    for planned in spec.runs() {
+        let (setting, run) = (planned.setting, planned.name.as_str());
+        if stage_s.last().is_none_or(|(s, _, _)| *s != planned.stage) {
+            stage_s.push((planned.stage.clone(), 0.0, 0));
+            lines.push(format!("-- stage {}", planned.stage));
+        }
+        let mut estimate = |steps: u64| match seconds_per_env_step(&archives, &planned) {
+            Some(per_step) => {
+                let s = per_step * steps as f64;
+                total_s += s;
+                if let Some((_, t, _)) = stage_s.last_mut() {
+                    *t += s;
+                }
+                format!(", about {}", hours(s))
+            }
+            None => {
+                unknown += 1;
+                if let Some((_, _, u)) = stage_s.last_mut() {
+                    *u += 1;
+                }
+                String::new()
+            }
+        };
+        let what = match run_state(spec, run) {
             RunState::Archived => "archived".to_owned(),
             RunState::Finished => "finished: evaluate and archive".to_owned(),
             RunState::Busy => "another process is training it".to_owned(),
@@ -296,20 +561,42 @@ fn plan(args: &ExperimentArgs) -> String {
                 to_train += 1;
                 left += setting.steps - done;
                 format!(
-                    "resume from its checkpoint ({done} of {} env-steps done)",
-                    setting.steps
+                    "resume from its checkpoint ({done} of {} env-steps done){}",
+                    setting.steps,
+                    estimate(setting.steps - done)
                 )
             }
             RunState::Missing => {
                 to_train += 1;
                 left += setting.steps;
-                format!("train {} env-steps", setting.steps)
+                format!(
+                    "train {} env-steps{}",
+                    setting.steps,
+                    estimate(setting.steps)
+                )
             }
         };
         lines.push(format!("{run:<28} {what}"));
     }
+    for (stage, s, u) in &stage_s {
+        lines.push(format!(
+            "stage {stage}: about {} of training left{}",
+            hours(*s),
+            if *u > 0 {
+                format!(" and {u} run(s) not estimated")
+            } else {
+                String::new()
+            }
+        ));
+    }
     lines.push(format!(
-        "{to_train} run(s) to train or resume: {left} env-steps left"
+        "{to_train} run(s) to train or resume: {left} env-steps left, about {} at the archive's measured throughput{}",
+        hours(total_s),
+        if unknown > 0 {
+            format!(" ({unknown} run(s) with nothing measured to estimate from)")
+        } else {
+            String::new()
+        }
     ));
     lines.join("\n")
 }

@@ -13,7 +13,10 @@
 //!
 //! Run with: `cargo bench -p hcswarm-tests --bench stack_latency`
 //! (`HCSWARM_BENCH_SAMPLES` sets the samples per phase, default 1000;
-//! `HCSWARM_BENCH_TRANSPORT=default` or `low-latency` measures one transport only).
+//! `HCSWARM_BENCH_TRANSPORT=default` or `low-latency` measures one transport only;
+//! `HCSWARM_BENCH_RECORDER=1` measures each rate twice more, back to back, with a recorder
+//! attached to the swarm in the server's process, writing every message to MCAP: the
+//! recorder's cost on the loop, in the same run).
 
 use hcswarm_adapters::{AdapterError, RobotAdapter, Sensed};
 use hcswarm_core::{Task, WheelSpeeds};
@@ -104,6 +107,14 @@ fn inference_p50_us(bundle: &Path) -> f64 {
     us(&h, 0.5)
 }
 
+/// Whether to measure each rate with a recorder attached as well (`HCSWARM_BENCH_RECORDER=1`).
+fn recorder_modes() -> Vec<bool> {
+    match std::env::var("HCSWARM_BENCH_RECORDER").as_deref() {
+        Ok("1") => vec![false, true, false, true],
+        _ => vec![false],
+    }
+}
+
 /// The transports to measure: both, or the one `HCSWARM_BENCH_TRANSPORT` names (`default`
 /// or `low-latency`).
 fn transports() -> Vec<bool> {
@@ -124,13 +135,16 @@ fn parent() {
     );
     println!();
     println!(
-        "| transport | rate | raw ping-pong p50 / p99 (us) | policy round trip p50 / p99 (us) | sense -> wheels p50 / p99 (us) | p50 / (raw p50 + inference) | p99 / raw p99 |"
+        "| transport | rate | recorder | raw ping-pong p50 / p99 (us) | policy round trip p50 / p99 (us) | sense -> wheels p50 / p99 (us) | p50 / (raw p50 + inference) | p99 / raw p99 |"
     );
-    println!("|---|---|---|---|---|---|---|");
+    println!("|---|---|---|---|---|---|---|---|");
     let tokio = tokio::runtime::Runtime::new().unwrap();
     let mut hops = Vec::new();
     for low_latency in transports() {
-        for hz in [10u32, 30] {
+        for (hz, recorded) in [10u32, 30]
+            .into_iter()
+            .flat_map(|hz| recorder_modes().into_iter().map(move |r| (hz, r)))
+        {
             let port = free_loopback_port().unwrap();
             let endpoint = format!("tcp/127.0.0.1:{port}");
             let repository = tempfile::tempdir().unwrap();
@@ -159,6 +173,21 @@ fn parent() {
                 })
                 .wait()
                 .unwrap();
+            // The recorder, on a session of its own in the server's process.
+            let recording = tempfile::tempdir().unwrap();
+            let recorder_session = recorded.then(
+                || // Listening too, so the robots' sessions link to it directly, as to the server.
+                open_session(&endpoints(
+                    Some("tcp/127.0.0.1:0"),
+                    Some(&endpoint),
+                    low_latency,
+                ))
+                .unwrap(),
+            );
+            let recorder = recorder_session.as_ref().map(|session| {
+                hcswarm_record::Recorder::start(session, SWARM, &recording.path().join("run.mcap"))
+                    .unwrap()
+            });
             let replier = echo.clone();
             let echo_thread = std::thread::spawn(move || {
                 for (key, payload) in pings {
@@ -193,13 +222,21 @@ fn parent() {
             } else {
                 "default"
             };
+            let recorder = match recorder {
+                Some(r) => {
+                    let summary = r.finish().unwrap();
+                    format!("{} messages", summary.messages)
+                }
+                None => "-".to_owned(),
+            };
             println!(
-                "| {transport} | {hz} Hz | {raw50:.0} / {raw99:.0} | {pol50:.0} / {pol99:.0} | {tot50:.0} / {tot99:.0} | {:.2} | {:.2} |",
+                "| {transport} | {hz} Hz | {recorder} | {raw50:.0} / {raw99:.0} | {pol50:.0} / {pol99:.0} | {tot50:.0} / {tot99:.0} | {:.2} | {:.2} |",
                 tot50 / (raw50 + inference),
                 tot99 / raw99
             );
             hops.push(format!(
-                "{transport} {hz} Hz: {}",
+                "{transport} {hz} Hz{}: {}",
+                if recorded { " recorded" } else { "" },
                 hop_medians(&server.metrics().render())
             ));
             tokio.block_on(server.shutdown());

@@ -3,18 +3,16 @@
 use anyhow::{Context, Result, bail};
 use burn::tensor::Device;
 use clap::Args;
-use hcswarm_bundle::read_bundle;
 use hcswarm_core::Task;
-use hcswarm_policy_server::{BatchInput, Engine, ObservationHistory};
-use hcswarm_sim::{PolicyInput, TaskConfig, TeamPolicy};
+use hcswarm_experiment::{bundle_policy, plot_runs};
+use hcswarm_sim::{TaskConfig, TeamPolicy};
 use hcswarm_train::checkpoint::{CHECKPOINT_FILE, Checkpoint};
 use hcswarm_train::eval::{CheckpointPolicy, EvalReport, evaluate};
 use hcswarm_train::export::{BundleId, export_bundle};
-use hcswarm_train::plot::{Curve, plot_learning_curves};
 use hcswarm_train::{Algorithm, TrainConfig, UpdateMetrics};
 use indicatif::{ProgressBar, ProgressStyle};
 use std::io::IsTerminal;
-use std::path::{Path, PathBuf};
+use std::path::PathBuf;
 
 #[derive(Args, Debug)]
 pub struct TrainArgs {
@@ -349,104 +347,6 @@ fn print_reports(reports: &[EvalReport], json: bool) {
     }
 }
 
-/// The bundle in `dir` as a team policy, and its task for `agents` robots (by default as
-/// trained; 3 for a bundle that does not record it).
-pub(super) fn bundle_policy(
-    dir: &Path,
-    agents: Option<usize>,
-) -> Result<(BundlePolicy, TaskConfig)> {
-    let name = dir.display();
-    let files = read_bundle(dir).with_context(|| format!("reading bundle {name}"))?;
-    let trained_agents = files
-        .manifest
-        .hyperparameters
-        .get("agents")
-        .and_then(|v| v.as_u64())
-        .map(|v| v as usize);
-    let engine = Engine::load(&files, None).with_context(|| format!("loading bundle {name}"))?;
-    let config = TaskConfig::new(files.manifest.task, agents.or(trained_agents).unwrap_or(3));
-    Ok((BundlePolicy::new(engine), config))
-}
-
-/// A bundle run by the policy server's engine (tract), with the server's history rule.
-pub(super) struct BundlePolicy {
-    engine: Engine,
-    histories: Vec<ObservationHistory>,
-    episode: u64,
-    step: u64,
-}
-
-impl BundlePolicy {
-    fn new(engine: Engine) -> Self {
-        Self {
-            engine,
-            histories: Vec::new(),
-            episode: 0,
-            step: 0,
-        }
-    }
-}
-
-impl TeamPolicy for BundlePolicy {
-    fn reset(&mut self, n_agents: usize) {
-        self.histories = vec![ObservationHistory::new(); n_agents];
-        self.episode += 1;
-        self.step = 0;
-    }
-
-    fn act(&mut self, input: &PolicyInput<'_>, actions: &mut [[f32; 2]]) {
-        let d = self.engine.manifest().observation.size;
-        let h = self.engine.manifest().history;
-        let n = actions.len();
-        if self.histories.len() != n {
-            self.reset(n);
-        }
-        for (i, history) in self.histories.iter_mut().enumerate() {
-            history.push(
-                self.episode,
-                self.step,
-                &input.observations[i * d..(i + 1) * d],
-                h,
-            );
-        }
-        self.step += 1;
-        let per_index = self.engine.actor_count() > 1;
-        let groups: Vec<Vec<usize>> = if per_index {
-            (0..n).map(|i| vec![i]).collect()
-        } else {
-            vec![(0..n).collect()]
-        };
-        for robots in groups {
-            let mut obs = Vec::with_capacity(robots.len() * d);
-            let mut history = Vec::with_capacity(robots.len() * h * d);
-            for &i in &robots {
-                obs.extend_from_slice(&input.observations[i * d..(i + 1) * d]);
-                self.histories[i].extend_into(&mut history);
-            }
-            let batch = BatchInput {
-                obs: &obs,
-                history: &history,
-                batch: robots.len(),
-            };
-            match self
-                .engine
-                .infer(if per_index { robots[0] } else { 0 }, &batch)
-            {
-                Ok(out) => {
-                    for (&i, a) in robots.iter().zip(out.actions) {
-                        actions[i] = a;
-                    }
-                }
-                Err(e) => {
-                    // Stop, as the runtime does when no valid action comes.
-                    tracing::error!("inference failed: {e}");
-                    robots.iter().for_each(|&i| actions[i] = [0.0, 0.0]);
-                }
-            }
-        }
-    }
-}
-
 #[derive(Args, Debug)]
 pub struct PlotArgs {
     /// Run directories; runs with the same algorithm, task and team size are one group
@@ -465,21 +365,4 @@ pub fn run_plot(args: PlotArgs) -> Result<()> {
     let groups = plot_runs(&args.runs, &args.metric, &args.out)?;
     println!("wrote {} ({groups} groups)", args.out.display());
     Ok(())
-}
-
-/// Plots `metric` of the run directories to `out`, runs of one algorithm, task and team size
-/// as one group; returns the number of groups.
-pub(super) fn plot_runs(runs: &[PathBuf], metric: &str, out: &Path) -> Result<usize> {
-    let mut groups: Vec<(String, Vec<Curve>)> = Vec::new();
-    for dir in runs {
-        let config = TrainConfig::from_toml_file(&dir.join("config.toml"))?;
-        let label = format!("{} {} N={}", config.algo.name(), config.task, config.agents);
-        let curve = Curve::from_metrics_csv(&dir.join("metrics.csv"), metric)?;
-        match groups.iter_mut().find(|(l, _)| *l == label) {
-            Some((_, curves)) => curves.push(curve),
-            None => groups.push((label, vec![curve])),
-        }
-    }
-    plot_learning_curves(&groups, metric, out)?;
-    Ok(groups.len())
 }

@@ -1,0 +1,279 @@
+//! hcswarm's experiment runner: a protocol of training runs (arms x settings x seeds, in
+//! stages) trained, resumed, evaluated and archived, and the results table and curves rebuilt
+//! from the archive. `hcswarm experiment` is a thin shell over it.
+//!
+//! Layout: training runs (checkpoints, bundles) live in `RUNS/SETTING/RUN`; what the table and
+//! the curves need is archived in `ARCHIVE/SETTING/RUN` (`summary.json`, `config.toml`,
+//! `metrics.csv` thinned to at most [`CURVE_ROWS`] updates) and committed, so a run counts as
+//! done once archived, whichever machine ran it. `SETTING` is `TASK-N`, `RUN` is `ARM-sSEED`.
+
+pub mod archive;
+pub mod policy;
+pub mod spec;
+
+pub use archive::{
+    CURVE_ROWS, EVAL_EPISODES, EVAL_SEED, Group, RunResult, read_archive, results_dir,
+    results_table, run_result, thin_metrics,
+};
+pub use policy::{BundlePolicy, bundle_policy, plot_runs};
+pub use spec::{Arm, PlannedRun, Setting, Spec, Stage};
+
+use anyhow::{Context, Result};
+use archive::{
+    archive_finished, dir_name, last_value, mean, redraw_curves, subdirs, write_results,
+};
+use burn::tensor::Device;
+use hcswarm_train::{TrainConfig, UpdateMetrics};
+use std::io::Write;
+use std::path::{Path, PathBuf};
+
+/// Archives the finished runs not archived yet, redraws the curves and rewrites the table;
+/// returns how many runs it archived, and the table.
+pub fn refresh(spec: &Spec, out: &mut dyn Write) -> Result<(usize, String)> {
+    let archived = archive_finished(&spec.runs, &spec.archive, out)?;
+    let out = results_dir(&spec.archive);
+    redraw_curves(&spec.archive, &out)?;
+    Ok((archived, write_results(&spec.archive, &out)?))
+}
+
+/// Trains one run unless it is finished (archived, or with an `eval.json`); resumes it from
+/// its checkpoint when it was interrupted. Returns whether it trained.
+///
+/// `on_update` sees every update's metrics; what it does is reported on `out`.
+pub fn train_run(
+    spec: &Spec,
+    planned: &PlannedRun,
+    device: Device,
+    mut on_update: impl FnMut(&UpdateMetrics, &TrainConfig),
+    out: &mut dyn Write,
+) -> Result<bool> {
+    let run = planned.name.as_str();
+    let dir = spec.runs.join(run);
+    let busy = |out: &mut dyn Write| -> Result<bool> {
+        writeln!(out, "== {run}: another process is training it; skipped")?;
+        Ok(false)
+    };
+    let state = run_state(spec, run);
+    match state {
+        RunState::Archived | RunState::Finished => return Ok(false),
+        RunState::Busy => return busy(out),
+        RunState::Interrupted { .. } | RunState::Missing => {}
+    }
+    let task_file = spec.configs.join(format!("{}.toml", planned.setting.task));
+    let arm = &spec.arms[&planned.arm];
+    let config = spec.config(&planned.setting, arm, planned.seed)?;
+    let resume = matches!(state, RunState::Interrupted { .. });
+    writeln!(
+        out,
+        "== {run}: {} {}{}",
+        if resume { "resuming" } else { "training" },
+        if task_file.exists() {
+            format!("with {}", task_file.display())
+        } else {
+            "with the default config".to_owned()
+        },
+        if arm.set.is_empty() {
+            String::new()
+        } else {
+            format!(
+                " and the arm's changes {}",
+                toml::Value::Table(arm.set.clone())
+            )
+        }
+    )?;
+    std::fs::create_dir_all(&dir).with_context(|| format!("creating {}", dir.display()))?;
+    let summary = match hcswarm_train::run::train(config, &dir, resume, device, &mut on_update) {
+        Ok(summary) => summary,
+        // Taken by another process since the check above.
+        Err(hcswarm_train::TrainError::Busy { .. }) => return busy(out),
+        Err(e) => return Err(e.into()),
+    };
+    let s = &summary.evaluation.stats;
+    writeln!(
+        out,
+        "   {run}: {} env-steps in {:.0} s; {} episodes: steps {:.1}, success {:.0} %",
+        summary.env_steps,
+        summary.wall_s,
+        s.episodes,
+        s.steps_mean,
+        s.success_rate * 100.0
+    )?;
+    Ok(true)
+}
+
+/// Where one run of the comparison stands.
+#[derive(Clone, Copy, Debug)]
+enum RunState {
+    /// Its summary is in the archive: it counts in the table.
+    Archived,
+    /// Trained and evaluated (`eval.json`), waiting to be archived.
+    Finished,
+    /// Stopped with a checkpoint; `env_steps` done at its last recorded update (0 when
+    /// `metrics.csv` does not say).
+    Interrupted { env_steps: u64 },
+    /// Not started.
+    Missing,
+    /// Another process is training it now (it holds the run's lock).
+    Busy,
+}
+
+fn run_state(spec: &Spec, run: &str) -> RunState {
+    let dir = spec.runs.join(run);
+    if spec.archive.join(run).join("summary.json").exists() {
+        RunState::Archived
+    } else if hcswarm_train::run::is_training(&dir) {
+        RunState::Busy
+    } else if dir.join("eval.json").exists() {
+        RunState::Finished
+    } else if dir
+        .join(hcswarm_train::checkpoint::CHECKPOINT_FILE)
+        .exists()
+    {
+        let env_steps = std::fs::read_to_string(dir.join("metrics.csv"))
+            .ok()
+            .and_then(|m| last_value(&m, "env_steps").ok())
+            .map_or(0, |v| v as u64);
+        RunState::Interrupted { env_steps }
+    } else {
+        RunState::Missing
+    }
+}
+
+/// Seconds per env-step of `planned`, measured on archived runs: the same setting and arm,
+/// else the same arm on any setting, else any run of the same algorithm, scaled by the
+/// team size (a step of N robots costs about N robot-steps). `None` with nothing measured.
+fn seconds_per_env_step(archives: &[&Path], planned: &PlannedRun) -> Option<f64> {
+    let mut same_setting = Vec::new();
+    let mut same_arm = Vec::new();
+    let mut same_algo = Vec::new();
+    let settings = archives.iter().flat_map(|a| subdirs(a).unwrap_or_default());
+    for setting in settings {
+        let setting_name = dir_name(&setting);
+        let Some(agents) = setting_name
+            .rsplit_once('-')
+            .and_then(|(_, n)| n.parse::<f64>().ok())
+        else {
+            continue;
+        };
+        for run in subdirs(&setting).unwrap_or_default() {
+            let Ok(text) = std::fs::read_to_string(run.join("summary.json")) else {
+                continue;
+            };
+            let Ok(r) = serde_json::from_str::<RunResult>(&text) else {
+                continue;
+            };
+            if r.env_steps == 0 {
+                continue;
+            }
+            let per_robot_step = r.wall_s / r.env_steps as f64 / agents;
+            let run_name = dir_name(&run);
+            let arm = run_name
+                .rsplit_once("-s")
+                .map_or(run_name.as_str(), |(a, _)| a);
+            let algo = std::fs::read_to_string(run.join("config.toml"))
+                .ok()
+                .and_then(|t| TrainConfig::from_toml_str(&t).ok())
+                .map(|c| c.algo);
+            if setting_name == planned.setting.to_string() && arm == planned.arm {
+                same_setting.push(per_robot_step);
+            } else if arm == planned.arm {
+                same_arm.push(per_robot_step);
+            } else if algo == Some(planned.algo) {
+                same_algo.push(per_robot_step);
+            }
+        }
+    }
+    let pick = [same_setting, same_arm, same_algo]
+        .into_iter()
+        .find(|v| !v.is_empty())?;
+    Some(mean(&pick) * planned.setting.agents as f64)
+}
+
+fn hours(seconds: f64) -> String {
+    if seconds < 3600.0 {
+        format!("{:.0} min", seconds / 60.0)
+    } else {
+        format!("{:.1} h", seconds / 3600.0)
+    }
+}
+
+/// What a call would do, one line per run with the time left estimated from measured
+/// throughput, a total per stage, and the env-steps left; changes nothing.
+pub fn plan(spec: &Spec) -> String {
+    let mut lines = Vec::new();
+    let (mut to_train, mut left) = (0, 0u64);
+    let (mut total_s, mut unknown) = (0.0, 0usize);
+    let mut stage_s: Vec<(String, f64, usize)> = Vec::new();
+    let mut archives = vec![spec.archive.as_path()];
+    archives.extend(spec.estimate_from.iter().map(PathBuf::as_path));
+    for planned in spec.runs() {
+        let (setting, run) = (planned.setting, planned.name.as_str());
+        if stage_s.last().is_none_or(|(s, _, _)| *s != planned.stage) {
+            stage_s.push((planned.stage.clone(), 0.0, 0));
+            lines.push(format!("-- stage {}", planned.stage));
+        }
+        let mut estimate = |steps: u64| match seconds_per_env_step(&archives, &planned) {
+            Some(per_step) => {
+                let s = per_step * steps as f64;
+                total_s += s;
+                if let Some((_, t, _)) = stage_s.last_mut() {
+                    *t += s;
+                }
+                format!(", about {}", hours(s))
+            }
+            None => {
+                unknown += 1;
+                if let Some((_, _, u)) = stage_s.last_mut() {
+                    *u += 1;
+                }
+                String::new()
+            }
+        };
+        let what = match run_state(spec, run) {
+            RunState::Archived => "archived".to_owned(),
+            RunState::Finished => "finished: evaluate and archive".to_owned(),
+            RunState::Busy => "another process is training it".to_owned(),
+            RunState::Interrupted { env_steps } => {
+                let done = env_steps.min(setting.steps);
+                to_train += 1;
+                left += setting.steps - done;
+                format!(
+                    "resume from its checkpoint ({done} of {} env-steps done){}",
+                    setting.steps,
+                    estimate(setting.steps - done)
+                )
+            }
+            RunState::Missing => {
+                to_train += 1;
+                left += setting.steps;
+                format!(
+                    "train {} env-steps{}",
+                    setting.steps,
+                    estimate(setting.steps)
+                )
+            }
+        };
+        lines.push(format!("{run:<28} {what}"));
+    }
+    for (stage, s, u) in &stage_s {
+        lines.push(format!(
+            "stage {stage}: about {} of training left{}",
+            hours(*s),
+            if *u > 0 {
+                format!(" and {u} run(s) not estimated")
+            } else {
+                String::new()
+            }
+        ));
+    }
+    lines.push(format!(
+        "{to_train} run(s) to train or resume: {left} env-steps left, about {} at the archive's measured throughput{}",
+        hours(total_s),
+        if unknown > 0 {
+            format!(" ({unknown} run(s) with nothing measured to estimate from)")
+        } else {
+            String::new()
+        }
+    ));
+    lines.join("\n")
+}

@@ -207,6 +207,25 @@ pub(crate) fn redraw_curves(archive: &Path, out: &Path) -> Result<()> {
                 &out.join(format!("{name}-agreement_curves.svg")),
             )?;
         }
+        // The builders' convergence, from the runs whose metrics have it.
+        let dino: Vec<PathBuf> = hcmarl
+            .iter()
+            .filter(|d| {
+                std::fs::read_to_string(d.join("metrics.csv")).is_ok_and(|m| {
+                    m.lines()
+                        .next()
+                        .is_some_and(|h| h.contains("dino_vs_uniform"))
+                })
+            })
+            .cloned()
+            .collect();
+        if !dino.is_empty() {
+            plot_runs(
+                &dino,
+                "dino_vs_uniform",
+                &out.join(format!("{name}-dino_curves.svg")),
+            )?;
+        }
     }
     Ok(())
 }

@@ -104,13 +104,27 @@ impl TeamPolicy for BundlePolicy {
     }
 }
 
-/// Plots `metric` of the run directories to `out`, runs of one algorithm, task and team size
-/// as one group; returns the number of groups.
+/// Plots `metric` of the run directories to `out`, runs of one arm (an experiment's
+/// `ARM-sSEED` directories) or algorithm, task and team size as one group; returns the number
+/// of groups.
 pub fn plot_runs(runs: &[PathBuf], metric: &str, out: &Path) -> Result<usize> {
     let mut groups: Vec<(String, Vec<Curve>)> = Vec::new();
     for dir in runs {
         let config = TrainConfig::from_toml_file(&dir.join("config.toml"))?;
-        let label = format!("{} {} N={}", config.algo.name(), config.task, config.agents);
+        // An experiment's run `ARM-sSEED` is labelled by its arm (controls apart from their
+        // algorithm), any other run by its algorithm.
+        let arm = dir
+            .file_name()
+            .and_then(|n| n.to_str())
+            .and_then(|n| n.rsplit_once("-s"))
+            .filter(|(_, seed)| !seed.is_empty() && seed.bytes().all(|b| b.is_ascii_digit()))
+            .map(|(arm, _)| arm.to_owned());
+        let label = format!(
+            "{} {} N={}",
+            arm.as_deref().unwrap_or(config.algo.name()),
+            config.task,
+            config.agents
+        );
         let curve = Curve::from_metrics_csv(&dir.join("metrics.csv"), metric)?;
         match groups.iter_mut().find(|(l, _)| *l == label) {
             Some((_, curves)) => curves.push(curve),

@@ -68,6 +68,9 @@ pub struct UpdateMetrics {
     pub builder_s: f64,
     /// HC-MARL: the DINO loss of the builders (NaN for the other algorithms).
     pub dino_loss: f64,
+    /// The DINO loss over its value for uniform students and teachers (layers x N(N-1) x
+    /// ln K): 1 while the builders have learnt nothing, falling as they agree (NaN at K = 1).
+    pub dino_vs_uniform: f64,
     /// HC-MARL: the teacher's EMA momentum this update.
     pub teacher_momentum: f64,
     /// HC-MARL, means over layers: distinct classes used, entropy of class usage, the
@@ -444,6 +447,7 @@ impl Trainer {
             Algorithm::Mappo | Algorithm::Hcmarl => crate::mappo::update(self, &mut rng, anneal),
         };
         metrics.dino_loss = f64::NAN;
+        metrics.dino_vs_uniform = f64::NAN;
         metrics.teacher_momentum = f64::NAN;
         metrics.classes_used = f64::NAN;
         metrics.usage_entropy = f64::NAN;
@@ -474,6 +478,13 @@ impl Trainer {
             };
             metrics.builder_s = builder_start.elapsed().as_secs_f64();
             metrics.dino_loss = dino.loss;
+            let (k, n) = (consensus.config.classes as f64, r.agents as f64);
+            let uniform = consensus.config.layers as f64 * n * (n - 1.0) * k.ln();
+            metrics.dino_vs_uniform = if uniform > 0.0 {
+                dino.loss / uniform
+            } else {
+                f64::NAN
+            };
             metrics.teacher_momentum = dino.teacher_momentum;
             metrics.classes_used = mean(&|u| u.classes_used as f64);
             metrics.usage_entropy = mean(&|u| u.usage_entropy);

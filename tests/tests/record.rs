@@ -138,6 +138,38 @@ fn a_recorded_ten_robot_run_loses_nothing_and_re_runs_bit_for_bit() {
         bytes.len() as f64 / 1024.0 / (10.0 * steps as f64 * task.control_period_s as f64 / 60.0)
     );
 
+    // Replayed into a subscriber: every raw message, the same bytes in the same order.
+    let recorded: Vec<(String, Vec<u8>)> = mcap::MessageStream::new(&bytes)
+        .unwrap()
+        .map(|m| m.unwrap())
+        .filter(|m| m.channel.message_encoding == MESSAGE_ENCODING)
+        .map(|m| (m.channel.topic.clone(), m.data.to_vec()))
+        .collect();
+    let listener = open_session(&peer()).unwrap();
+    let (tx, rx) = std::sync::mpsc::channel();
+    let _replayed = listener
+        .declare_subscriber(format!("hcswarm/{SWARM}/**"))
+        .callback(move |s| {
+            let _ = tx.send((
+                s.key_expr().as_str().to_owned(),
+                s.payload().to_bytes().to_vec(),
+            ));
+        })
+        .wait()
+        .unwrap();
+    std::thread::sleep(Duration::from_millis(500));
+    let published = hcswarm_record::replay(&hub, &path, 20.0).unwrap();
+    assert_eq!(published, recorded.len() as u64);
+    let mut heard = Vec::with_capacity(recorded.len());
+    while let Ok(m) = rx.recv_timeout(Duration::from_secs(3)) {
+        heard.push(m);
+        if heard.len() == recorded.len() {
+            break;
+        }
+    }
+    assert_eq!(heard.len(), recorded.len(), "messages lost in the replay");
+    assert!(heard == recorded, "the replay is the recording, in order");
+
     // The run re-runs bit for bit.
     let verified = verify(&path).unwrap();
     assert!(verified.reproduced(), "{verified:?}");

@@ -348,9 +348,20 @@ pub fn summarize(path: &Path) -> Result<RecordingSummary, RecordError> {
 }
 
 /// Publishes the recording at `path` on `session` with its timing (divided by `speed`), key
-/// for key and byte for byte, in recorded order; returns the messages published. The whole
-/// file is checked before anything is published.
-pub fn replay(session: &zenoh::Session, path: &Path, speed: f64) -> Result<u64, RecordError> {
+/// for key and byte for byte, in recorded order; returns the messages published. With
+/// `swarm`, every key moves to that swarm (`hcswarm/<recorded>/...` becomes
+/// `hcswarm/<swarm>/...`), so a replay can run beside the live swarm it was recorded from.
+/// The whole file is checked before anything is published.
+pub fn replay(
+    session: &zenoh::Session,
+    path: &Path,
+    speed: f64,
+    swarm: Option<&str>,
+) -> Result<u64, RecordError> {
+    if let Some(s) = swarm {
+        hcswarm_core::check_chunk("swarm name", s)
+            .map_err(|e| RecordError::Config(e.to_string()))?;
+    }
     if !(speed.is_finite() && speed > 0.0) {
         return Err(RecordError::Config(format!(
             "speed {speed} is not a positive number"
@@ -370,12 +381,41 @@ pub fn replay(session: &zenoh::Session, path: &Path, speed: f64) -> Result<u64, 
         if let Some(wait) = due.checked_sub(started.elapsed()) {
             std::thread::sleep(wait);
         }
+        let key = match swarm {
+            Some(swarm) => moved_to(&message.channel.topic, swarm),
+            None => message.channel.topic.clone(),
+        };
         session
-            .put(message.channel.topic.as_str(), message.data.to_vec())
+            .put(key, message.data.to_vec())
             .congestion_control(zenoh::qos::CongestionControl::Block)
             .wait()
             .map_err(|e| RecordError::Zenoh(e.to_string()))?;
         published += 1;
     }
     Ok(published)
+}
+
+/// `hcswarm/<any>/rest` as `hcswarm/<swarm>/rest`; other keys unchanged.
+fn moved_to(key: &str, swarm: &str) -> String {
+    let root = hcswarm_core::keys::KEY_ROOT;
+    match key
+        .strip_prefix(root)
+        .and_then(|k| k.strip_prefix('/'))
+        .and_then(|rest| rest.split_once('/'))
+    {
+        Some((_, rest)) => format!("{root}/{swarm}/{rest}"),
+        None => key.to_owned(),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    #[test]
+    fn a_replay_moves_keys_to_another_swarm() {
+        assert_eq!(
+            super::moved_to("hcswarm/lab/robot/r0/obs", "copy"),
+            "hcswarm/copy/robot/r0/obs"
+        );
+        assert_eq!(super::moved_to("other/key", "copy"), "other/key");
+    }
 }

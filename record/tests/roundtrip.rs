@@ -121,7 +121,7 @@ fn a_recording_keeps_every_message_and_replays_it_in_order() {
         .wait()
         .unwrap();
     std::thread::sleep(Duration::from_millis(500));
-    assert_eq!(replay(&hub_session, &path, 10.0).unwrap(), 200);
+    assert_eq!(replay(&hub_session, &path, 10.0, None).unwrap(), 200);
     let mut heard = Vec::new();
     while let Ok(m) = rx.recv_timeout(Duration::from_secs(2)) {
         heard.push(m);
@@ -136,5 +136,5 @@ fn a_recording_keeps_every_message_and_replays_it_in_order() {
     std::fs::write(&cut, &bytes[..bytes.len() / 2]).unwrap();
     let err = summarize(&cut).unwrap_err().to_string();
     assert!(err.contains("cut.mcap") && err.contains("MCAP"), "{err}");
-    assert!(replay(&hub_session, &cut, 1.0).is_err());
+    assert!(replay(&hub_session, &cut, 1.0, None).is_err());
 }

@@ -158,7 +158,7 @@ fn a_recorded_ten_robot_run_loses_nothing_and_re_runs_bit_for_bit() {
         .wait()
         .unwrap();
     std::thread::sleep(Duration::from_millis(500));
-    let published = hcswarm_record::replay(&hub, &path, 20.0).unwrap();
+    let published = hcswarm_record::replay(&hub, &path, 20.0, None).unwrap();
     assert_eq!(published, recorded.len() as u64);
     let mut heard = Vec::with_capacity(recorded.len());
     while let Ok(m) = rx.recv_timeout(Duration::from_secs(3)) {

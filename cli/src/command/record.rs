@@ -113,7 +113,9 @@ pub fn run_replay(args: ReplayArgs) -> Result<()> {
     summarize(&args.file)?;
     let session =
         open_session(&args.zenoh.endpoints()).map_err(|e| anyhow::anyhow!("zenoh: {e}"))?;
-    let published = replay(&session, &args.file, args.speed)?;
+    // --swarm left at its default replays under the recorded swarm.
+    let swarm = (args.zenoh.swarm != "default").then_some(args.zenoh.swarm.as_str());
+    let published = replay(&session, &args.file, args.speed, swarm)?;
     println!("replayed {published} messages from {}", args.file.display());
     Ok(())
 }

@@ -139,15 +139,18 @@ fn run_state(spec: &Spec, run: &str) -> RunState {
     }
 }
 
-/// Seconds per env-step of `planned`, measured on archived runs: the same setting and arm,
-/// else the same arm on any setting, else any run of the same algorithm, scaled by the
-/// team size (a step of N robots costs about N robot-steps). `None` with nothing measured.
-fn seconds_per_env_step(archives: &[&Path], planned: &PlannedRun) -> Option<f64> {
-    let mut same_setting = Vec::new();
-    let mut same_arm = Vec::new();
-    let mut same_algo = Vec::new();
-    let settings = archives.iter().flat_map(|a| subdirs(a).unwrap_or_default());
-    for setting in settings {
+/// One archived run's measured cost: wall seconds per env-step and robot.
+struct Measured {
+    setting: String,
+    arm: String,
+    algo: Option<hcswarm_train::Algorithm>,
+    per_robot_step: f64,
+}
+
+/// Every archived run's measured cost in `archives`, read once per plan.
+fn measured_runs(archives: &[&Path]) -> Vec<Measured> {
+    let mut out = Vec::new();
+    for setting in archives.iter().flat_map(|a| subdirs(a).unwrap_or_default()) {
         let setting_name = dir_name(&setting);
         let Some(agents) = setting_name
             .rsplit_once('-')
@@ -156,36 +159,52 @@ fn seconds_per_env_step(archives: &[&Path], planned: &PlannedRun) -> Option<f64>
             continue;
         };
         for run in subdirs(&setting).unwrap_or_default() {
-            let Ok(text) = std::fs::read_to_string(run.join("summary.json")) else {
+            let Some(r) = std::fs::read_to_string(run.join("summary.json"))
+                .ok()
+                .and_then(|t| serde_json::from_str::<RunResult>(&t).ok())
+                .filter(|r| r.env_steps > 0)
+            else {
                 continue;
             };
-            let Ok(r) = serde_json::from_str::<RunResult>(&text) else {
-                continue;
-            };
-            if r.env_steps == 0 {
-                continue;
-            }
-            let per_robot_step = r.wall_s / r.env_steps as f64 / agents;
             let run_name = dir_name(&run);
             let arm = run_name
                 .rsplit_once("-s")
-                .map_or(run_name.as_str(), |(a, _)| a);
+                .map_or(run_name.as_str(), |(a, _)| a)
+                .to_owned();
             let algo = std::fs::read_to_string(run.join("config.toml"))
                 .ok()
                 .and_then(|t| TrainConfig::from_toml_str(&t).ok())
                 .map(|c| c.algo);
-            if setting_name == planned.setting.to_string() && arm == planned.arm {
-                same_setting.push(per_robot_step);
-            } else if arm == planned.arm {
-                same_arm.push(per_robot_step);
-            } else if algo == Some(planned.algo) {
-                same_algo.push(per_robot_step);
-            }
+            out.push(Measured {
+                setting: setting_name.clone(),
+                arm,
+                algo,
+                per_robot_step: r.wall_s / r.env_steps as f64 / agents,
+            });
         }
     }
-    let pick = [same_setting, same_arm, same_algo]
-        .into_iter()
-        .find(|v| !v.is_empty())?;
+    out
+}
+
+/// Seconds per env-step of `planned`, from the measured runs: the same setting and arm,
+/// else the same arm on any setting, else any run of the same algorithm, scaled by the
+/// team size (a step of N robots costs about N robot-steps). `None` with nothing measured.
+fn seconds_per_env_step(measured: &[Measured], planned: &PlannedRun) -> Option<f64> {
+    let setting = planned.setting.to_string();
+    let of = |keep: &dyn Fn(&Measured) -> bool| -> Vec<f64> {
+        measured
+            .iter()
+            .filter(|m| keep(m))
+            .map(|m| m.per_robot_step)
+            .collect()
+    };
+    let pick = [
+        of(&|m| m.setting == setting && m.arm == planned.arm),
+        of(&|m| m.arm == planned.arm),
+        of(&|m| m.algo == Some(planned.algo)),
+    ]
+    .into_iter()
+    .find(|v| !v.is_empty())?;
     Some(mean(&pick) * planned.setting.agents as f64)
 }
 
@@ -206,13 +225,14 @@ pub fn plan(spec: &Spec) -> String {
     let mut stage_s: Vec<(String, f64, usize)> = Vec::new();
     let mut archives = vec![spec.archive.as_path()];
     archives.extend(spec.estimate_from.iter().map(PathBuf::as_path));
+    let measured = measured_runs(&archives);
     for planned in spec.runs() {
         let (setting, run) = (planned.setting, planned.name.as_str());
         if stage_s.last().is_none_or(|(s, _, _)| *s != planned.stage) {
             stage_s.push((planned.stage.clone(), 0.0, 0));
             lines.push(format!("-- stage {}", planned.stage));
         }
-        let mut estimate = |steps: u64| match seconds_per_env_step(&archives, &planned) {
+        let mut estimate = |steps: u64| match seconds_per_env_step(&measured, &planned) {
             Some(per_step) => {
                 let s = per_step * steps as f64;
                 total_s += s;

@@ -252,27 +252,14 @@ fn a_hot_swap_mid_episode_loses_no_tick() {
     let files = hcswarm_bundle::read_bundle(&bundle_dir()).unwrap();
     let mut manifest = files.manifest.clone();
     manifest.version = "4".into();
-    let mut form = reqwest::blocking::multipart::Form::new().part(
-        "manifest.json",
-        reqwest::blocking::multipart::Part::bytes(serde_json::to_vec(&manifest).unwrap())
-            .file_name("manifest.json"),
-    );
-    for (name, bytes) in &files.files {
-        form = form.part(
-            name.clone(),
-            reqwest::blocking::multipart::Part::bytes(bytes.clone()).file_name(name.clone()),
-        );
-    }
     let admin = swarm.server.as_ref().unwrap().admin_addr;
-    let response = reqwest::blocking::Client::new()
-        .post(format!(
-            "http://{admin}/v2/repository/models/{}/versions/4?activate=true",
-            manifest.name
-        ))
-        .bearer_auth(TOKEN)
-        .multipart(form)
-        .send()
-        .unwrap();
+    let response = crate::upload_bundle(
+        &format!("http://{admin}"),
+        TOKEN,
+        &manifest,
+        &files.files,
+        true,
+    );
     assert!(response.status().is_success(), "{:?}", response.text());
     drop(staged);
     let (node, reports, bus) = swarm.finish();

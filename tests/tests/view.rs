@@ -134,26 +134,7 @@ fn the_page_shows_the_swarm_driving_and_swaps_its_bundle() {
     let admin_url = format!("http://{}", server.admin_addr);
     // The HC-MARL bundle into the repository, not active.
     let hcmarl = hcswarm_bundle::read_bundle(&models().join("hcmarl-navigation-3/2")).unwrap();
-    let mut form = reqwest::blocking::multipart::Form::new().part(
-        "manifest.json",
-        reqwest::blocking::multipart::Part::bytes(serde_json::to_vec(&hcmarl.manifest).unwrap())
-            .file_name("manifest.json"),
-    );
-    for (name, bytes) in &hcmarl.files {
-        form = form.part(
-            name.clone(),
-            reqwest::blocking::multipart::Part::bytes(bytes.clone()).file_name(name.clone()),
-        );
-    }
-    let pushed = reqwest::blocking::Client::new()
-        .post(format!(
-            "{admin_url}/v2/repository/models/{}/versions/{}",
-            hcmarl.manifest.name, hcmarl.manifest.version
-        ))
-        .bearer_auth(TOKEN)
-        .multipart(form)
-        .send()
-        .unwrap();
+    let pushed = crate::upload_bundle(&admin_url, TOKEN, &hcmarl.manifest, &hcmarl.files, false);
     assert!(pushed.status().is_success(), "{:?}", pushed.text());
 
     let mut view_config = ViewConfig::new(SWARM);

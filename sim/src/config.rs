@@ -3,6 +3,14 @@
 use hcswarm_core::{Calibration, DEFAULT_PROJECTION_DISTANCE_M, EncoderConfig, Task};
 use serde::{Deserialize, Serialize};
 
+/// The team size whose density larger teams keep: the arena of [`TaskConfig::new`] holds
+/// this many robots in 3 m x 3 m, and grows with a larger team so its area per robot stays
+/// the same (the largest team the bundled models' settings were trained at).
+pub const DENSITY_TEAM: usize = 10;
+
+/// The largest team a task takes (the policy server keeps histories for as many robots).
+pub const MAX_AGENTS: usize = 4096;
+
 /// Every parameter of one task instance. [`TaskConfig::new`] gives the defaults, chosen so a
 /// good policy completes each task in a few hundred control steps (docs/tasks.md has the
 /// measured figures) and the episode limit leaves a weak learner room to finish.
@@ -10,9 +18,12 @@ use serde::{Deserialize, Serialize};
 #[serde(deny_unknown_fields)]
 pub struct TaskConfig {
     pub task: Task,
-    /// Robots in the team. Any N >= 1 works; the paper uses 3, 5 and 10.
+    /// Robots in the team, 1 to [`MAX_AGENTS`]; the paper uses 3, 5 and 10.
     pub n_agents: usize,
-    /// Half the side of the square arena. By default 1.5 m (a 3 m x 3 m arena).
+    /// Half the side of the square arena. By default 1.5 m (a 3 m x 3 m arena) for up to
+    /// [`DENSITY_TEAM`] robots, `1.5 sqrt(N / 10)` m beyond (the same area per robot: 15.0 m
+    /// for 1000). Navigation's obstacles, gaps and target line, the prey's arena and every
+    /// start region are laid out in proportion to it.
     pub arena_half_extent_m: f32,
     /// Neighbours, prey, walls and obstacles farther than this are not observed.
     /// By default 0.6 m, a fifth of the arena's side.
@@ -21,7 +32,8 @@ pub struct TaskConfig {
     pub control_period_s: f32,
     /// Integration sub-steps per control period. By default 4.
     pub substeps: u32,
-    /// Control steps before an episode is truncated. By default 1000 (100 s).
+    /// Control steps before an episode is truncated. By default 1000 (100 s), times the
+    /// arena's growth for teams beyond [`DENSITY_TEAM`] (the distances grow with it).
     pub episode_limit: u32,
     /// Standard deviation of multiplicative wheel-speed noise, drawn per wheel and control
     /// step. By default 0 (noise off).
@@ -67,14 +79,15 @@ pub struct TaskConfig {
 impl TaskConfig {
     /// The defaults for `task` with `n_agents` robots.
     pub fn new(task: Task, n_agents: usize) -> Self {
+        let growth = Self::arena_growth(n_agents);
         Self {
             task,
             n_agents,
-            arena_half_extent_m: 1.5,
+            arena_half_extent_m: 1.5 * growth,
             sensing_radius_m: 0.6,
             control_period_s: 0.1,
             substeps: 4,
-            episode_limit: 1000,
+            episode_limit: (1000.0 * growth).round() as u32,
             actuation_noise: 0.0,
             observation_noise_m: 0.0,
             observation_heading_noise_rad: 0.0,
@@ -90,6 +103,12 @@ impl TaskConfig {
             prey_wall_reach_m: 0.4,
             prey_start_distance_m: 0.8,
         }
+    }
+
+    /// How much longer the default arena's side is for a team of `n_agents`: 1 up to
+    /// [`DENSITY_TEAM`] robots, `sqrt(N / DENSITY_TEAM)` beyond.
+    pub fn arena_growth(n_agents: usize) -> f32 {
+        (n_agents as f32 / DENSITY_TEAM as f32).sqrt().max(1.0)
     }
 
     /// The scales the observation encoder uses for this task.
@@ -127,8 +146,8 @@ impl TaskConfig {
         if self.n_agents == 0 {
             return bad("n_agents must be at least 1");
         }
-        if self.n_agents > 64 {
-            return bad("n_agents must be at most 64");
+        if self.n_agents > MAX_AGENTS {
+            return bad(&format!("n_agents must be at most {MAX_AGENTS}"));
         }
         let positive = [
             ("arena_half_extent_m", self.arena_half_extent_m),
@@ -182,8 +201,10 @@ impl TaskConfig {
         let need = self.n_agents as f32 * self.start_spacing_m * self.start_spacing_m;
         if need > 0.1 * side * side {
             return bad(&format!(
-                "{} robots at start_spacing_m = {} do not fit the arena's start regions",
-                self.n_agents, self.start_spacing_m
+                "{} robots at start_spacing_m = {} do not fit the start regions of an arena of \
+                 half-extent {} m (the default arena grows with the team: leave \
+                 arena_half_extent_m at its default)",
+                self.n_agents, self.start_spacing_m, self.arena_half_extent_m
             ));
         }
         Ok(())

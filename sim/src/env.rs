@@ -42,6 +42,7 @@
 //! differences of consecutive measured poses ([`hcswarm_core::finite_difference`]).
 
 use crate::config::{TaskConfig, rewards};
+use crate::grid::{GRID_MIN_ROBOTS, Grid};
 use crate::world::{Contacts, RobotBody, World};
 use hcswarm_core::{
     GlobalRobot, NeighbourPercept, Obstacle, ObstaclePercept, Percept, Point, Pose2, PoseExt,
@@ -113,6 +114,8 @@ pub struct Env {
     globals: Vec<GlobalRobot>,
     /// Measurements of the last `pose_latency_steps + 2` steps, a ring indexed by step.
     measurements: Vec<Measurement>,
+    /// Large teams: the observed robot positions by cell of one sensing radius.
+    sensing_grid: Grid,
     /// Collisions (robot pairs + robot-obstacle contacts) in the current episode.
     episode_collisions: u32,
     episode_return: f32,
@@ -144,6 +147,7 @@ impl Env {
             percept: Percept::default(),
             globals: vec![GlobalRobot::default(); n],
             measurements: vec![Measurement::default(); history],
+            sensing_grid: Grid::default(),
             episode_collisions: 0,
             episode_return: 0.0,
             prey_in_sight_share: 0.0,
@@ -238,6 +242,7 @@ impl Env {
         for m in &mut self.measurements[1..] {
             m.clone_from(&first);
         }
+        self.index_sensing();
     }
 
     /// Draws the robots' starts, the prey and the target from `self.rng`.
@@ -487,6 +492,22 @@ impl Env {
             }
         }
         self.measurements[slot] = m;
+        self.index_sensing();
+    }
+
+    /// A large team's observed positions into the sensing grid, for [`Env::percept_into`].
+    fn index_sensing(&mut self) {
+        if self.config.n_agents <= GRID_MIN_ROBOTS {
+            return;
+        }
+        let mut grid = std::mem::take(&mut self.sensing_grid);
+        let (now, _) = self.observed();
+        grid.build(
+            now.robots.iter().map(|p| p.position()),
+            self.config.arena_half_extent_m,
+            self.config.sensing_radius_m,
+        );
+        self.sensing_grid = grid;
     }
 
     /// The measurements robots act on now, and the one before it.
@@ -629,7 +650,8 @@ impl Env {
         out.twist = motion.twist;
         out.velocity = motion.velocity;
         let r2 = self.config.sensing_radius_m * self.config.sensing_radius_m;
-        for (j, (other, previous)) in now.robots.iter().zip(&before.robots).enumerate() {
+        let mut sense = |j: usize| {
+            let (other, previous) = (&now.robots[j], &before.robots[j]);
             if j != agent && (other.position() - here).norm_squared() <= r2 {
                 out.neighbours.push(NeighbourPercept {
                     pose: *other,
@@ -637,6 +659,16 @@ impl Env {
                     velocity: (other.translation.vector - previous.translation.vector) / dt,
                 });
             }
+        };
+        if self.config.n_agents > GRID_MIN_ROBOTS {
+            // The grid's candidates in index order: the same neighbours, in the same order,
+            // as the all-pairs pass.
+            let mut candidates = Vec::with_capacity(32);
+            self.sensing_grid.candidates(here, &mut candidates);
+            candidates.sort_unstable();
+            candidates.into_iter().for_each(sense);
+        } else {
+            (0..now.robots.len()).for_each(sense);
         }
         out.nearest_wall_point = self.world.nearest_wall_point(here);
         if let (Some(prey), Some(previous)) = (now.prey, before.prey)
@@ -748,6 +780,7 @@ impl Env {
             m.robots.extend(self.world.robots.iter().map(|r| r.pose));
             m.prey = self.prey.map(|p| p.position);
         }
+        self.index_sensing();
     }
 }
 
@@ -1005,9 +1038,9 @@ mod tests {
     #[test]
     fn starts_keep_the_spacing_and_clearances() {
         for task in Task::ALL {
-            for n in [3, 5, 10] {
+            for (n, episodes) in [(3, 50), (5, 50), (10, 50), (100, 5), (1000, 2)] {
                 let mut e = env(task, n);
-                for _ in 0..50 {
+                for _ in 0..episodes {
                     e.reset();
                     let c = e.config().clone();
                     let p: Vec<Point> = e.world().robots.iter().map(|r| r.position()).collect();
@@ -1081,6 +1114,62 @@ mod tests {
         assert_eq!(noisy.world().robots, clean.world().robots);
         let err = (noisy.percept(0).pose.position() - clean.percept(0).pose.position()).norm();
         assert!(err > 0.0 && err < 0.06, "{err}");
+    }
+
+    #[test]
+    fn the_arena_grows_with_a_team_beyond_ten_at_the_same_density() {
+        for n in [1, 3, 5, 10] {
+            let c = TaskConfig::new(Task::Navigation, n);
+            assert_eq!(
+                (c.arena_half_extent_m, c.episode_limit),
+                (1.5, 1000),
+                "N={n}"
+            );
+        }
+        for n in [11, 40, 100, 1000] {
+            let c = TaskConfig::new(Task::Navigation, n);
+            let side = 2.0 * c.arena_half_extent_m;
+            let per_robot = side * side / n as f32;
+            assert!(
+                (per_robot - 0.9).abs() < 1e-3,
+                "N={n}: {per_robot} m^2 per robot"
+            );
+            assert!(c.episode_limit > 1000);
+            c.validate().unwrap();
+        }
+        let mut c = TaskConfig::new(Task::Rendezvous, 200);
+        c.arena_half_extent_m = 1.5;
+        let refused = c.validate().unwrap_err().to_string();
+        assert!(refused.contains("do not fit"), "{refused}");
+        assert!(TaskConfig::new(Task::Rendezvous, 5000).validate().is_err());
+    }
+
+    #[test]
+    fn large_teams_sense_the_neighbours_every_pair_would() {
+        for task in Task::ALL {
+            let n = 100;
+            let mut e = env(task, n);
+            let actions: Vec<[f32; 2]> =
+                (0..n).map(|i| [0.8, (i % 7) as f32 / 7.0 - 0.5]).collect();
+            for _ in 0..20 {
+                e.step(&actions);
+            }
+            let r2 = e.config().sensing_radius_m.powi(2);
+            let mut seen = 0;
+            for i in 0..n {
+                let here = e.world().robots[i].position();
+                let expected: Vec<Point> = (e.world().robots.iter().enumerate())
+                    .filter(|(j, b)| *j != i && (b.position() - here).norm_squared() <= r2)
+                    .map(|(_, b)| b.position())
+                    .collect();
+                let got: Vec<Point> = (e.percept(i).neighbours.iter())
+                    .map(|b| b.pose.position())
+                    .collect();
+                assert_eq!(got, expected, "{task}: robot {i}'s neighbours");
+                seen += got.len();
+            }
+            assert!(seen > n, "{task}: robots see each other ({seen} sightings)");
+        }
     }
 
     #[test]

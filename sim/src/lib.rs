@@ -24,6 +24,7 @@
 pub mod batch;
 pub mod config;
 pub mod env;
+pub mod grid;
 pub mod policy;
 pub mod render;
 pub mod safe;
@@ -32,7 +33,7 @@ pub mod stats;
 pub mod world;
 
 pub use batch::{BatchedEnv, EpisodeInfo, env_seed};
-pub use config::{TaskConfig, rewards};
+pub use config::{DENSITY_TEAM, MAX_AGENTS, TaskConfig, rewards};
 pub use env::{Env, Gap, Prey, StepOutcome, navigation_gaps, navigation_obstacles};
 pub use hcswarm_core::Obstacle;
 pub use policy::{LocalPolicy, OraclePolicy, PolicyInput, RandomPolicy, TeamPolicy, run_episode};

@@ -1,10 +1,14 @@
 //! The physical world of one environment: arena, static obstacles and differential-drive
 //! robots, integrated with sub-steps, with collisions detected, counted and resolved.
 
+use crate::grid::{GRID_MIN_ROBOTS, Grid};
 use hcswarm_core::{
     Calibration, Obstacle, Point, Pose2, PoseExt, Twist, UnitComplex, Vec2, WheelSpeeds,
 };
 use serde::{Deserialize, Serialize};
+
+/// Smallest cell of the contact grid of a large team.
+const CONTACT_CELL_M: f32 = 0.15;
 
 /// One simulated robot.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize)]
@@ -48,7 +52,10 @@ pub struct World {
     // Contact flags of the current control step, one bit per pair, reused between steps.
     pair_flags: Vec<u64>,
     obstacle_flags: Vec<u64>,
-    wall_flags: u64,
+    wall_flags: Vec<u64>,
+    // Large teams: the robots' cells at each sub-step and the candidates of one robot.
+    grid: Grid,
+    candidates: Vec<usize>,
     // Per robot: midpoint heading of the next sub-step, the turn per sub-step, half of it.
     directions: Vec<(UnitComplex<f32>, UnitComplex<f32>, UnitComplex<f32>)>,
 }
@@ -71,7 +78,9 @@ impl World {
             calibration,
             pair_flags: Vec::new(),
             obstacle_flags: Vec::new(),
-            wall_flags: 0,
+            wall_flags: Vec::new(),
+            grid: Grid::default(),
+            candidates: Vec::new(),
             directions: Vec::new(),
         }
     }
@@ -96,7 +105,8 @@ impl World {
         self.obstacle_flags.clear();
         self.obstacle_flags
             .resize((n * self.obstacles.len()).div_ceil(64), 0);
-        self.wall_flags = 0;
+        self.wall_flags.clear();
+        self.wall_flags.resize(n.div_ceil(64), 0);
 
         for (robot, &w) in self.robots.iter_mut().zip(wheels) {
             robot.twist = self.calibration.wheels_to_twist(w);
@@ -127,34 +137,69 @@ impl World {
         Contacts {
             robot_robot: count_bits(&self.pair_flags),
             robot_obstacle: count_bits(&self.obstacle_flags),
-            robot_wall: self.wall_flags.count_ones(),
+            robot_wall: count_bits(&self.wall_flags),
         }
     }
 
-    /// Separates overlapping bodies and flags the contacts.
+    /// Separates two robots `i < j` that overlap, flagging their pair `pair`.
+    fn separate(&mut self, i: usize, j: usize, pair: usize) {
+        let min_d = 2.0 * self.calibration.body_radius_m;
+        let d = self.robots[j].pose.translation.vector - self.robots[i].pose.translation.vector;
+        let d2 = d.norm_squared();
+        if d2 < min_d * min_d {
+            set_bit(&mut self.pair_flags, pair);
+            let dist = d2.sqrt();
+            let normal = if dist > 1e-9 {
+                d * (1.0 / dist)
+            } else {
+                Vec2::new(1.0, 0.0)
+            };
+            let push = normal * (0.5 * (min_d - dist));
+            self.robots[i].pose.translation.vector -= push;
+            self.robots[j].pose.translation.vector += push;
+        }
+    }
+
+    /// Separates overlapping bodies and flags the contacts. Pairs are resolved in the order
+    /// `(i, j)`, `i < j`; a large team checks only the pairs whose grid cells touch at the
+    /// sub-step's start (every pair in contact then), small teams every pair.
     fn resolve_contacts(&mut self) {
+        self.resolve_contacts_by(self.robots.len() > GRID_MIN_ROBOTS);
+    }
+
+    fn resolve_contacts_by(&mut self, grid: bool) {
         let r = self.calibration.body_radius_m;
         let n = self.robots.len();
-        let min_d = 2.0 * r;
-        let mut pair = 0;
-        for i in 0..n {
-            for j in i + 1..n {
-                let d =
-                    self.robots[j].pose.translation.vector - self.robots[i].pose.translation.vector;
-                let d2 = d.norm_squared();
-                if d2 < min_d * min_d {
-                    set_bit(&mut self.pair_flags, pair);
-                    let dist = d2.sqrt();
-                    let normal = if dist > 1e-9 {
-                        d * (1.0 / dist)
-                    } else {
-                        Vec2::new(1.0, 0.0)
-                    };
-                    let push = normal * (0.5 * (min_d - dist));
-                    self.robots[i].pose.translation.vector -= push;
-                    self.robots[j].pose.translation.vector += push;
+        if grid {
+            // Cells of at least a contact distance, and not so small that a dense team
+            // spreads over hundreds of thousands of them.
+            let cell = (2.0 * r).max(CONTACT_CELL_M);
+            self.grid.build(
+                self.robots.iter().map(|b| b.position()),
+                self.half_extent,
+                cell,
+            );
+            let mut candidates = std::mem::take(&mut self.candidates);
+            for i in 0..n {
+                candidates.clear();
+                self.grid
+                    .candidates(self.robots[i].position(), &mut candidates);
+                candidates.retain(|&j| j > i);
+                candidates.sort_unstable();
+                // Index of pair (i, j) in the all-pairs order.
+                let first = i * (2 * n - i - 1) / 2;
+                for &j in &candidates {
+                    self.separate(i, j, first + j - i - 1);
                 }
-                pair += 1;
+            }
+            self.candidates = candidates;
+        } else {
+            let mut pair = 0;
+            for i in 0..n {
+                for j in i + 1..n {
+                    self.separate(i, j, pair);
+                    pair += 1;
+                }
             }
         }
         let n_obstacles = self.obstacles.len();
@@ -182,9 +227,7 @@ impl World {
             }
             let limit = self.half_extent - r;
             if p.x.abs() > limit || p.y.abs() > limit {
-                if i < 64 {
-                    self.wall_flags |= 1 << i;
-                }
+                set_bit(&mut self.wall_flags, i);
                 p.x = p.x.clamp(-limit, limit);
                 p.y = p.y.clamp(-limit, limit);
             }
@@ -310,6 +353,42 @@ mod tests {
             "robot inside obstacle: {p:?}"
         );
         assert!(w.robots[1].position().x <= 1.0 - 0.037 + 1e-6);
+    }
+
+    #[test]
+    fn the_grid_resolves_a_crowd_as_every_pair_does() {
+        use rand::{Rng, SeedableRng};
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(7);
+        // 200 robots in a 2 m x 2 m corner of a 30 m arena: many contacts, some chains.
+        let poses: Vec<Pose2> = (0..200)
+            .map(|_| {
+                hcswarm_core::pose(
+                    rng.random_range(-14.0..-12.0),
+                    rng.random_range(-1.0..1.0),
+                    rng.random_range(-3.0..3.0),
+                )
+            })
+            .collect();
+        let mut grid = world_with(&poses);
+        grid.half_extent = 15.0;
+        let mut pairs = grid.clone();
+        for world in [&mut grid, &mut pairs] {
+            let n = world.robots.len();
+            world.pair_flags = vec![0; (n * (n - 1) / 2).div_ceil(64)];
+            world.obstacle_flags = Vec::new();
+            world.wall_flags = vec![0; n.div_ceil(64)];
+        }
+        grid.resolve_contacts_by(true);
+        pairs.resolve_contacts_by(false);
+        assert!(count_bits(&pairs.pair_flags) > 50, "a crowd has contacts");
+        assert_eq!(
+            grid.pair_flags, pairs.pair_flags,
+            "the same pairs in contact"
+        );
+        assert_eq!(
+            grid.robots, pairs.robots,
+            "the same separations, bit for bit"
+        );
     }
 
     #[test]

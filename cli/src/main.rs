@@ -219,7 +219,7 @@ mod tests {
                 match cli.command {
                     Command::Runtime(args) => {
                         assert!(robots.insert(args.robot.clone()), "{file}: robot twice");
-                        agents.insert(args.agents);
+                        agents.insert(args.agents.unwrap_or(3));
                         assert_eq!(args.zenoh.swarm, "lab");
                     }
                     Command::SimNode(args) => {

@@ -25,8 +25,11 @@
 //! println!("{} ticks, {} stopped", report.ticks, report.stopped_ticks);
 //! ```
 
+mod fleet;
 mod latency;
 pub mod metrics;
+
+pub use fleet::{FleetOutcome, parse_robot_ids, run_fleet};
 
 pub use latency::{Latencies, Stage};
 pub use metrics::RuntimeMetrics;
@@ -163,6 +166,17 @@ impl Runtime {
     /// Opens the Zenoh session, declares the robot's keys and waits until a policy server
     /// listens for its observations.
     pub fn connect(config: RuntimeConfig) -> Result<Self, RuntimeError> {
+        let session =
+            open_session(&config.zenoh).map_err(|e| RuntimeError::Zenoh(e.to_string()))?;
+        Self::on_session(session, config)
+    }
+
+    /// As [`Runtime::connect`], on a session the process already has (`config.zenoh` is not
+    /// read): many robots' runtimes share one session in [`run_fleet`].
+    pub fn on_session(
+        session: zenoh::Session,
+        config: RuntimeConfig,
+    ) -> Result<Self, RuntimeError> {
         config.safety.validate().map_err(RuntimeError::Config)?;
         config
             .task
@@ -175,7 +189,6 @@ impl Runtime {
                 .map_err(|e| RuntimeError::Config(e.to_string()))
         };
         let zenoh = |e: zenoh::Error| RuntimeError::Zenoh(e.to_string());
-        let session = open_session(&config.zenoh).map_err(zenoh)?;
         // Never wait on a slow peer: a congested observation is dropped and the tick stops
         // the robot by its deadline, as a lost one would.
         let observations = session

@@ -650,7 +650,7 @@ impl Env {
         out.twist = motion.twist;
         out.velocity = motion.velocity;
         let r2 = self.config.sensing_radius_m * self.config.sensing_radius_m;
-        let mut sense = |j: usize| {
+        let sense = |j: usize| {
             let (other, previous) = (&now.robots[j], &before.robots[j]);
             if j != agent && (other.position() - here).norm_squared() <= r2 {
                 out.neighbours.push(NeighbourPercept {

@@ -2,6 +2,7 @@
 
 mod chaos;
 mod epuck;
+mod fleet;
 mod fuzz_corpus;
 mod record;
 mod safety_closed_loop;

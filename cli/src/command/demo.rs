@@ -3,7 +3,7 @@
 //! By default the whole stack runs, on loopback, in this process: the simulator node
 //! (lock-step, or real time with `--real-time`), a policy server serving the bundled model
 //! for the task, and one runtime per robot with its own safety filter, each with its own
-//! Zenoh session. It prints each episode and a summary (steps to complete, collisions,
+//! Zenoh session (a team of more than 10 shares one, as `hcswarm runtime --robots` does). It prints each episode and a summary (steps to complete, collisions,
 //! filter interventions, per-stage latency), writes a GIF, a trajectory SVG and a PNG of the
 //! first episode, and exits non-zero with the reason when an episode was not completed.
 //!
@@ -18,7 +18,7 @@ use hcswarm_core::{
     EpisodeMsg, RobotTopic, SimStateMsg, StageLatency, StatusMsg, SwarmKeys, Task, WireMessage,
 };
 use hcswarm_policy_server::{PolicyServer, ServerConfig};
-use hcswarm_runtime::{Runtime, RuntimeConfig, RuntimeReport};
+use hcswarm_runtime::RuntimeConfig;
 use hcswarm_sim::{Env, Frame, Recording, TaskConfig};
 use hcswarm_transport::{ZenohEndpoints, free_loopback_port, open_session};
 use std::collections::BTreeMap;
@@ -27,6 +27,9 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 use zenoh::Wait;
+
+/// Teams up to this size get a Zenoh session per robot; larger ones share one.
+const SESSION_PER_ROBOT_UP_TO: usize = 10;
 
 #[derive(Args, Debug)]
 pub struct DemoArgs {
@@ -341,21 +344,48 @@ fn run_stack(args: &DemoArgs) -> Result<()> {
         c
     };
     let stop = Arc::new(AtomicBool::new(false));
+    let configs: Vec<RuntimeConfig> = node_config
+        .robots
+        .iter()
+        .map(|robot| {
+            let mut config = RuntimeConfig::new(swarm, robot, task.clone(), client());
+            let default_deadline = if args.real_time { 50 } else { 1000 };
+            config.action_deadline =
+                Duration::from_millis(args.action_deadline_ms.unwrap_or(default_deadline));
+            if !args.real_time {
+                // Lock-step: percepts come when the node steps, which waits for every robot.
+                config.sense_timeout = Duration::from_secs(3);
+            }
+            config
+        })
+        .collect();
+    // Up to SESSION_PER_ROBOT_UP_TO robots each get a Zenoh session of their own, as one
+    // process per robot has; a larger team shares one, as `hcswarm runtime --robots` does (a
+    // mesh of a thousand peers would cost a connection per pair).
+    let sessions: Vec<zenoh::Session> = if agents <= SESSION_PER_ROBOT_UP_TO {
+        configs
+            .iter()
+            .map(|_| open_session(&client()))
+            .collect::<Result<_, _>>()
+    } else {
+        open_session(&client()).map(|s| vec![s])
+    }
+    .map_err(|e| anyhow::anyhow!("zenoh: {e}"))?;
+    let fleets: Vec<Vec<RuntimeConfig>> = if sessions.len() == 1 {
+        vec![configs]
+    } else {
+        configs.into_iter().map(|c| vec![c]).collect()
+    };
     let mut runtimes = Vec::new();
-    for robot in node_config.robots.clone() {
-        let mut config = RuntimeConfig::new(swarm, &robot, task.clone(), client());
-        let default_deadline = if args.real_time { 50 } else { 1000 };
-        config.action_deadline =
-            Duration::from_millis(args.action_deadline_ms.unwrap_or(default_deadline));
-        if !args.real_time {
-            // Lock-step: percepts come when the node steps, which waits for every robot.
-            config.sense_timeout = Duration::from_secs(3);
-        }
+    for (session, configs) in sessions.into_iter().zip(fleets) {
         let stop = stop.clone();
-        runtimes.push(std::thread::spawn(move || -> Result<RuntimeReport> {
-            let mut runtime = Runtime::connect(config).context("connecting a runtime")?;
-            let mut adapter = SimAdapter::new(runtime.session(), swarm, &robot)?;
-            Ok(runtime.run(&mut adapter, &stop)?)
+        runtimes.push(std::thread::spawn(move || {
+            let adapter = |session: &zenoh::Session, config: &RuntimeConfig| {
+                SimAdapter::new(session, swarm, &config.robot)
+                    .map(|a| Box::new(a) as Box<dyn hcswarm_adapters::RobotAdapter>)
+                    .map_err(|e| e.to_string())
+            };
+            hcswarm_runtime::run_fleet(&session, configs, adapter, &stop)
         }));
     }
     let started = Instant::now();
@@ -374,10 +404,11 @@ fn run_stack(args: &DemoArgs) -> Result<()> {
     stop.store(true, Ordering::Relaxed);
     let mut reports = Vec::new();
     for r in runtimes {
-        match r.join() {
-            Ok(Ok(report)) => reports.push(report),
-            Ok(Err(e)) => eprintln!("a runtime failed: {e:#}"),
-            Err(_) => eprintln!("a runtime panicked"),
+        for outcome in r.join().unwrap_or_default() {
+            match outcome.result {
+                Ok(report) => reports.push(report),
+                Err(e) => eprintln!("{}'s runtime failed: {e}", outcome.robot),
+            }
         }
     }
     tokio.block_on(server.shutdown());

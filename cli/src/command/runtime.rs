@@ -1,4 +1,5 @@
-//! `hcswarm runtime`: one robot's control loop, until interrupted.
+//! `hcswarm runtime`: one robot's control loop, or many robots' loops over one Zenoh session
+//! (`--robots`), until interrupted.
 
 use anyhow::{Context, Result, bail};
 use clap::{Args, ValueEnum};
@@ -6,7 +7,7 @@ use hcswarm_adapters::epuck::{EpuckAdapter, EpuckConfig};
 use hcswarm_adapters::mocap::BodyMap;
 use hcswarm_adapters::{RobotAdapter, SimAdapter};
 use hcswarm_core::{Point, TargetPercept, Task};
-use hcswarm_runtime::{Runtime, RuntimeConfig};
+use hcswarm_runtime::RuntimeConfig;
 use hcswarm_sim::TaskConfig;
 use std::path::PathBuf;
 use std::time::Duration;
@@ -26,20 +27,27 @@ pub struct RuntimeArgs {
     #[arg(long)]
     pub config: Option<PathBuf>,
     /// This robot's id.
-    #[arg(long, default_value = "robot-0")]
+    #[arg(long, default_value = "robot-0", conflicts_with = "robots")]
     pub robot: String,
+    /// Drive many robots from this process, one control loop each (its own filter,
+    /// deadlines, fail-safe and status) over one Zenoh session: ids comma-separated,
+    /// `PREFIX<A>..<B>` for a range, both ends included (`robot-0..99`) [default: --robot].
+    #[arg(long)]
+    pub robots: Option<String>,
     /// Task the robot works on (its encoder scales and map).
     #[arg(long, default_value = "navigation")]
     pub task: Task,
-    /// Robots in the team (the task's size-dependent parameters).
-    #[arg(long, default_value_t = 3)]
-    pub agents: usize,
+    /// Robots in the whole team (the task's size-dependent parameters, the arena's size
+    /// among them) [default: 3, or the number of --robots when more].
+    #[arg(long)]
+    pub agents: Option<usize>,
     /// The robot to drive.
     #[arg(long, value_enum, default_value_t = AdapterKind::Sim)]
     pub adapter: AdapterKind,
-    /// E-puck2: the robot's address.
-    #[arg(long, default_value = "127.0.0.1:1000")]
-    pub epuck_address: String,
+    /// E-puck2: the robot's address; with --robots, one per robot, comma-separated, in
+    /// their order (one Wi-Fi link each).
+    #[arg(long, default_value = "127.0.0.1:1000", value_delimiter = ',')]
+    pub epuck_address: Vec<String>,
     /// E-puck2: a motion-capture rigid body that is not named after its robot,
     /// `BODY=ROBOT` (repeatable; `ROBOT` may be `prey`).
     #[arg(long = "body", value_parser = parse_body)]
@@ -62,7 +70,20 @@ pub struct RuntimeArgs {
 }
 
 pub fn run(args: RuntimeArgs) -> Result<()> {
-    let mut config = match &args.config {
+    let robots = match &args.robots {
+        Some(spec) => {
+            hcswarm_runtime::parse_robot_ids(spec).map_err(|e| anyhow::anyhow!("--robots: {e}"))?
+        }
+        None => vec![args.robot.clone()],
+    };
+    let agents = args.agents.unwrap_or(robots.len().max(3));
+    if robots.len() > agents {
+        bail!(
+            "{} robots in this process but --agents {agents} in the team",
+            robots.len()
+        );
+    }
+    let mut base = match &args.config {
         Some(path) => {
             let text = std::fs::read_to_string(path)
                 .with_context(|| format!("reading {}", path.display()))?;
@@ -73,62 +94,94 @@ pub fn run(args: RuntimeArgs) -> Result<()> {
             let zenoh = args.zenoh.endpoints();
             RuntimeConfig::new(
                 &args.zenoh.swarm,
-                &args.robot,
-                TaskConfig::new(args.task, args.agents),
+                &robots[0],
+                TaskConfig::new(args.task, agents),
                 zenoh,
             )
         }
     };
-    if args.config.is_some() {
-        config.robot = args.robot.clone();
-    }
     if args.metrics_addr.is_some() {
-        config.metrics_addr = args.metrics_addr;
+        if robots.len() > 1 {
+            bail!(
+                "--metrics-addr serves one robot's metrics: with --robots, read each robot's status \
+                 (`hcswarm view`, `hcswarm record`) or run one runtime per robot"
+            );
+        }
+        base.metrics_addr = args.metrics_addr;
     }
     if let Some(ms) = args.action_deadline_ms {
         if ms == 0 {
             bail!("--action-deadline-ms must be at least 1");
         }
-        config.action_deadline = Duration::from_millis(ms);
+        base.action_deadline = Duration::from_millis(ms);
     }
-    let stop = super::stop_on_signals();
-    let mut runtime = Runtime::connect(config).context("connecting the runtime")?;
-    let mut robot: Box<dyn RobotAdapter> = match args.adapter {
-        AdapterKind::Sim => Box::new(
-            SimAdapter::new(runtime.session(), &args.zenoh.swarm, &args.robot)
-                .context("connecting to the simulator node")?,
+    let addresses: Vec<String> = match args.adapter {
+        AdapterKind::Epuck if args.epuck_address.len() != robots.len() => bail!(
+            "{} robots but {} --epuck-address: one address per robot, in their order",
+            robots.len(),
+            args.epuck_address.len()
         ),
-        AdapterKind::Epuck => {
-            let mut epuck = EpuckConfig::new(&args.epuck_address);
-            epuck.bodies = BodyMap(args.bodies.iter().cloned().collect());
-            epuck.target = args.target;
-            epuck.team = args.team.clone();
-            if args.task == Task::Navigation && epuck.target.is_none() {
-                bail!("--adapter epuck on navigation needs --target X,Y,RADIUS");
+        _ => args.epuck_address.clone(),
+    };
+    if args.adapter == AdapterKind::Epuck && args.task == Task::Navigation && args.target.is_none()
+    {
+        bail!("--adapter epuck on navigation needs --target X,Y,RADIUS");
+    }
+    let configs: Vec<RuntimeConfig> = robots
+        .iter()
+        .map(|robot| RuntimeConfig {
+            robot: robot.clone(),
+            ..base.clone()
+        })
+        .collect();
+    let stop = super::stop_on_signals();
+    let session = hcswarm_transport::open_session(&base.zenoh)
+        .map_err(|e| anyhow::anyhow!("opening the Zenoh session: {e}"))?;
+    let swarm = base.swarm.clone();
+    let adapter = |session: &zenoh::Session,
+                   config: &RuntimeConfig|
+     -> std::result::Result<Box<dyn RobotAdapter>, String> {
+        match args.adapter {
+            AdapterKind::Sim => Ok(Box::new(
+                SimAdapter::new(session, &swarm, &config.robot)
+                    .map_err(|e| format!("connecting to the simulator node: {e}"))?,
+            )),
+            AdapterKind::Epuck => {
+                let index = robots.iter().position(|r| *r == config.robot).unwrap_or(0);
+                let mut epuck = EpuckConfig::new(&addresses[index]);
+                epuck.bodies = BodyMap(args.bodies.iter().cloned().collect());
+                epuck.target = args.target;
+                epuck.team = args.team.clone();
+                Ok(Box::new(
+                    EpuckAdapter::new(session, &swarm, &config.robot, &config.task, &epuck)
+                        .map_err(|e| format!("starting the e-puck adapter: {e}"))?,
+                ))
             }
-            Box::new(
-                EpuckAdapter::new(
-                    runtime.session(),
-                    &args.zenoh.swarm,
-                    &args.robot,
-                    &runtime.config().task,
-                    &epuck,
-                )
-                .context("starting the e-puck adapter")?,
-            )
         }
     };
-    let report = runtime.run(robot.as_mut(), &stop).context("running")?;
-    println!(
-        "{}: {} ticks, {} stopped, {} held without sensing, {} filter interventions, {} late actions, {} dropped",
-        args.robot,
-        report.ticks,
-        report.stopped_ticks,
-        report.sense_failures,
-        report.interventions,
-        report.late_actions,
-        report.dropped
-    );
+    let outcomes = hcswarm_runtime::run_fleet(&session, configs, adapter, &stop);
+    let mut failed = 0;
+    for outcome in &outcomes {
+        match &outcome.result {
+            Ok(report) => println!(
+                "{}: {} ticks, {} stopped, {} held without sensing, {} filter interventions, {} late actions, {} dropped",
+                outcome.robot,
+                report.ticks,
+                report.stopped_ticks,
+                report.sense_failures,
+                report.interventions,
+                report.late_actions,
+                report.dropped
+            ),
+            Err(e) => {
+                failed += 1;
+                eprintln!("{}: {e}", outcome.robot);
+            }
+        }
+    }
+    if failed > 0 {
+        bail!("{failed} of {} robots could not run", outcomes.len());
+    }
     Ok(())
 }
 

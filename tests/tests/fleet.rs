@@ -1,0 +1,137 @@
+//! Many robots in one process: forty runtimes over one Zenoh session (a team large enough
+//! for the grown arena and the simulator's grid), the simulator node in lock-step and the
+//! policy server. One robot's control loop panics mid-episode: it alone stops, every other
+//! robot acts on every tick.
+
+use hcswarm_adapters::{
+    AdapterError, RobotAdapter, Sensed, SimAdapter, SimNode, SimNodeConfig, StepMode,
+};
+use hcswarm_core::{Task, WheelSpeeds};
+use hcswarm_policy_server::{PolicyServer, ServerConfig};
+use hcswarm_runtime::{RuntimeConfig, run_fleet};
+use hcswarm_sim::TaskConfig;
+use hcswarm_transport::{ZenohEndpoints, free_loopback_port, open_session};
+use std::path::Path;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::time::Duration;
+
+const SWARM: &str = "fleet";
+const ROBOTS: usize = 40;
+const TICKS: u32 = 40;
+const FAULTY: &str = "robot-5";
+const FAULT_AT_TICK: u64 = 10;
+
+/// A simulated robot whose control loop panics on its tenth percept.
+struct Faulty {
+    inner: SimAdapter,
+    sensed: u64,
+}
+
+impl RobotAdapter for Faulty {
+    fn sense(&mut self, timeout: Duration) -> Result<Option<Sensed>, AdapterError> {
+        self.sensed += 1;
+        assert!(self.sensed < FAULT_AT_TICK, "the injected fault");
+        self.inner.sense(timeout)
+    }
+    fn actuate(&mut self, sensed: &Sensed, wheels: WheelSpeeds) -> Result<(), AdapterError> {
+        self.inner.actuate(sensed, wheels)
+    }
+    fn stop(&mut self) {
+        self.inner.stop()
+    }
+}
+
+#[test]
+fn forty_robots_share_a_session_and_one_robots_fault_stops_it_alone() {
+    let tokio = tokio::runtime::Runtime::new().unwrap();
+    let hub_endpoint = format!("tcp/127.0.0.1:{}", free_loopback_port().unwrap());
+    let peer = || {
+        ZenohEndpoints::new(
+            &["tcp/127.0.0.1:0".into()],
+            std::slice::from_ref(&hub_endpoint),
+        )
+    };
+    let repository = tempfile::tempdir().unwrap();
+    let mut server_config = ServerConfig::new(SWARM, repository.path().to_owned(), "t");
+    server_config.initial_bundle =
+        Some(Path::new(env!("CARGO_MANIFEST_DIR")).join("../models/mappo-rendezvous-3/3"));
+    server_config.admin_addr = "127.0.0.1:0".parse().unwrap();
+    server_config.zenoh = ZenohEndpoints::new(std::slice::from_ref(&hub_endpoint), &[]);
+    let server = tokio.block_on(PolicyServer::start(server_config)).unwrap();
+
+    let mut task = TaskConfig::new(Task::Rendezvous, ROBOTS);
+    assert!(
+        task.arena_half_extent_m > 1.5,
+        "a team of {ROBOTS} gets a larger arena"
+    );
+    task.episode_limit = TICKS;
+    let mut node = SimNodeConfig::new(SWARM, task.clone(), peer());
+    node.seed = 3;
+    node.episodes = Some(1);
+    node.mode = StepMode::LockStep {
+        timeout: Duration::from_millis(300),
+    };
+    let configs: Vec<RuntimeConfig> = node
+        .robots
+        .iter()
+        .map(|robot| {
+            let mut config = RuntimeConfig::new(SWARM, robot, task.clone(), peer());
+            config.action_deadline = Duration::from_millis(1000);
+            config.sense_timeout = Duration::from_secs(3);
+            config
+        })
+        .collect();
+    let session = open_session(&peer()).unwrap();
+    let stop = AtomicBool::new(false);
+    let never = AtomicBool::new(false);
+    let (report, outcomes) = std::thread::scope(|scope| {
+        let fleet = scope.spawn(|| {
+            run_fleet(
+                &session,
+                configs,
+                |session, config| {
+                    let inner = SimAdapter::new(session, SWARM, &config.robot)
+                        .map_err(|e| e.to_string())?;
+                    Ok(if config.robot == FAULTY {
+                        Box::new(Faulty { inner, sensed: 0 }) as Box<dyn RobotAdapter>
+                    } else {
+                        Box::new(inner)
+                    })
+                },
+                &stop,
+            )
+        });
+        let report = SimNode::run(node, &never).unwrap();
+        stop.store(true, Ordering::Relaxed);
+        (report, fleet.join().unwrap())
+    });
+    tokio.block_on(server.shutdown());
+
+    let steps = u64::from(report.episodes[0].steps);
+    assert_eq!(steps, u64::from(TICKS), "the episode runs to its limit");
+    assert_eq!(report.episodes[0].collisions, 0);
+    assert_eq!(outcomes.len(), ROBOTS);
+    for outcome in &outcomes {
+        match &outcome.result {
+            Err(e) if outcome.robot == FAULTY => {
+                assert!(e.contains("panicked"), "{e}")
+            }
+            Ok(r) if outcome.robot != FAULTY => {
+                assert_eq!(r.ticks, steps, "{} acted on every tick", outcome.robot);
+                assert_eq!(r.stopped_ticks, 0, "{} never stopped", outcome.robot);
+            }
+            other => panic!("{}: {other:?}", outcome.robot),
+        }
+    }
+    // Only the faulty robot's commands were missing, from its fault to the end.
+    assert!(
+        report.late_ticks >= steps - FAULT_AT_TICK
+            && report.late_ticks <= steps - FAULT_AT_TICK + 2,
+        "{} late ticks",
+        report.late_ticks
+    );
+    println!(
+        "{ROBOTS} robots over one session: {steps} ticks, {} late (robot-5's from tick {FAULT_AT_TICK})",
+        report.late_ticks
+    );
+}

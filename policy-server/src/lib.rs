@@ -9,6 +9,7 @@
 
 pub mod admin;
 mod engine;
+mod failover;
 mod metrics;
 mod repository;
 mod service;
@@ -31,6 +32,11 @@ use std::sync::Arc;
 pub struct ServerConfig {
     /// Swarm whose robots to serve.
     pub swarm: String,
+    /// Take part in failover under this name (a key chunk, unique in the swarm): of the
+    /// swarm's policy servers with a name, the longest-running one answers and the others
+    /// stand by hot (every inference, no answer), taking over when its liveliness token
+    /// goes. By default none: this server always answers.
+    pub failover: Option<String>,
     /// Robots to serve; `None` serves every robot of the swarm (the histories of at most
     /// [`MAX_ROBOTS`], the longest silent forgotten first). With bundles that have
     /// one actor per agent index, a robot's position in this list is its index; without a
@@ -55,6 +61,7 @@ impl ServerConfig {
     pub fn new(swarm: &str, repository: PathBuf, token: &str) -> Self {
         Self {
             swarm: swarm.to_owned(),
+            failover: None,
             robots: None,
             repository,
             initial_bundle: None,
@@ -95,6 +102,7 @@ pub struct PolicyServer {
     worker: Option<std::thread::JoinHandle<()>>,
     inbox: Arc<service::Inbox>,
     subscribers: Vec<zenoh::pubsub::Subscriber<()>>,
+    failover: Option<failover::Membership>,
     session: zenoh::Session,
 }
 
@@ -113,6 +121,7 @@ impl PolicyServer {
             metrics: Metrics::default(),
             last_observation: Default::default(),
             fault: Default::default(),
+            serving: std::sync::atomic::AtomicBool::new(config.failover.is_none()),
         });
         let state = Arc::new(AdminState {
             service: shared.clone(),
@@ -158,6 +167,14 @@ impl PolicyServer {
                 .map_err(|e| StartError::Zenoh(e.to_string()))?;
             subscribers.push(sub);
         }
+        let failover = match &config.failover {
+            Some(name) => Some(
+                failover::join(&session, &keys, name, shared.clone(), inbox.clone())
+                    .await
+                    .map_err(|e| StartError::Zenoh(e.to_string()))?,
+            ),
+            None => None,
+        };
         let worker = service::Worker::new(
             shared.clone(),
             session.clone(),
@@ -204,6 +221,7 @@ impl PolicyServer {
             worker: Some(worker),
             inbox,
             subscribers,
+            failover,
             session,
         })
     }
@@ -254,6 +272,13 @@ impl PolicyServer {
         Ok(())
     }
 
+    /// Whether this server answers now (always without failover).
+    pub fn serving(&self) -> bool {
+        self.shared
+            .serving
+            .load(std::sync::atomic::Ordering::Acquire)
+    }
+
     /// The server's metrics.
     pub fn metrics(&self) -> &Metrics {
         &self.shared.metrics
@@ -270,6 +295,11 @@ impl PolicyServer {
 
     /// Stops serving: no new observations, queued ones answered, admin API closed.
     pub async fn shutdown(mut self) {
+        if self.failover.take().is_some() {
+            // Hand over first: the standby takes over while this one still answers (a tick
+            // answered by both is applied once: the runtime takes the first answer).
+            tokio::time::sleep(std::time::Duration::from_millis(50)).await;
+        }
         for sub in self.subscribers.drain(..) {
             let _ = sub.undeclare().await;
         }

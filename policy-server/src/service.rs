@@ -18,6 +18,7 @@ use hcswarm_core::{
     WireError, WireMessage,
 };
 use std::collections::{HashMap, VecDeque};
+use std::sync::atomic::Ordering;
 use std::sync::{Arc, Condvar, Mutex, PoisonError};
 use std::time::Instant;
 use zenoh::Wait;
@@ -47,6 +48,8 @@ struct InboxState {
     /// Robots with a non-empty slot, in the order they are served.
     turn: VecDeque<String>,
     closed: bool,
+    /// The worker is to look up from its queue (a standby took over).
+    woken: bool,
 }
 
 impl Inbox {
@@ -80,12 +83,13 @@ impl Inbox {
     /// waiting longest first; `false` once closed and empty.
     pub fn take(&self, max: usize, out: &mut Vec<VecDeque<Incoming>>) -> bool {
         let mut s = self.state.lock().unwrap_or_else(PoisonError::into_inner);
-        while s.turn.is_empty() {
+        while s.turn.is_empty() && !s.woken {
             if s.closed {
                 return false;
             }
             s = self.ready.wait(s).unwrap_or_else(PoisonError::into_inner);
         }
+        s.woken = false;
         while out.len() < max {
             let Some(robot) = s.turn.pop_front() else {
                 break;
@@ -95,6 +99,15 @@ impl Inbox {
             }
         }
         true
+    }
+
+    /// Wakes the worker with or without work (a standby taking over sends what it holds).
+    pub fn wake(&self) {
+        self.state
+            .lock()
+            .unwrap_or_else(PoisonError::into_inner)
+            .woken = true;
+        self.ready.notify_all();
     }
 
     /// No more observations: the worker ends once it has answered what waits.
@@ -123,7 +136,15 @@ pub struct ServiceShared {
     pub last_observation: Mutex<Option<Vec<f32>>>,
     /// The inference worker's last caught panic: when, and its message.
     pub fault: Mutex<Option<(Instant, String)>>,
+    /// Whether answers go out: always without failover; with it, while this server is the
+    /// longest-running of the swarm's (a standby computes every answer and holds it).
+    pub serving: std::sync::atomic::AtomicBool,
 }
+
+/// A standby's answers younger than this go out when it takes over: the ticks the
+/// primary had not answered when it died (a runtime applies the first answer to its tick
+/// and counts any other as late, so a tick is never acted on twice).
+pub const HELD_ANSWER_AGE: std::time::Duration = std::time::Duration::from_millis(100);
 
 /// A decoded observation, the robot its key named, and when the callback had it.
 pub struct Incoming {
@@ -200,6 +221,8 @@ pub struct Worker {
     robot_order: Vec<String>,
     histories: HashMap<String, RobotHistory>,
     publishers: HashMap<String, zenoh::pubsub::Publisher<'static>>,
+    /// A standby's newest answer per robot, and when it was computed.
+    held: HashMap<String, (Instant, Vec<u8>)>,
     batches: u64,
     // Batch buffers, reused.
     obs: Vec<f32>,
@@ -220,6 +243,7 @@ impl Worker {
             robot_order,
             histories: HashMap::new(),
             publishers: HashMap::new(),
+            held: HashMap::new(),
             batches: 0,
             obs: Vec::new(),
             history: Vec::new(),
@@ -232,6 +256,10 @@ impl Worker {
     pub fn run(mut self, inbox: &Inbox) {
         let mut slots = Vec::with_capacity(MAX_BATCH);
         while inbox.take(MAX_BATCH, &mut slots) {
+            self.send_held();
+            if slots.is_empty() {
+                continue;
+            }
             let dequeued = Instant::now();
             for inc in slots.iter().flatten() {
                 let queued = dequeued.saturating_duration_since(inc.received);
@@ -437,7 +465,28 @@ impl Worker {
         }
     }
 
+    /// Having taken over, sends the held answers still young enough to be of use.
+    fn send_held(&mut self) {
+        if self.held.is_empty() || !self.shared.serving.load(Ordering::Acquire) {
+            return;
+        }
+        let held: Vec<_> = self.held.drain().collect();
+        let mut sent = 0;
+        for (robot, (at, payload)) in held {
+            if at.elapsed() < HELD_ANSWER_AGE {
+                self.publish(&robot, payload);
+                sent += 1;
+            }
+        }
+        tracing::warn!("took over serving; sent {sent} answers the primary had left");
+    }
+
     fn publish(&mut self, robot: &str, payload: Vec<u8>) {
+        if !self.shared.serving.load(Ordering::Acquire) {
+            self.held
+                .insert(robot.to_owned(), (Instant::now(), payload));
+            return;
+        }
         if !self.publishers.contains_key(robot) {
             let key = match self.keys.robot(robot, RobotTopic::Action) {
                 Ok(k) => k,

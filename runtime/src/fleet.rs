@@ -5,7 +5,7 @@
 //! sensing and on its action deadline, and one robot's fault (an adapter that cannot
 //! start, a lost link, a panic) stops that robot alone.
 
-use crate::{Runtime, RuntimeConfig, RuntimeReport};
+use crate::{Latencies, Runtime, RuntimeConfig, RuntimeReport};
 use hcswarm_adapters::RobotAdapter;
 use std::sync::atomic::AtomicBool;
 
@@ -15,6 +15,8 @@ pub struct FleetOutcome {
     pub robot: String,
     /// Its report, or why it could not run.
     pub result: Result<RuntimeReport, String>,
+    /// Its stages' latency histograms, when it ran to the end.
+    pub latencies: Option<Latencies>,
 }
 
 /// Runs one runtime per config on `session` until `stop` is set, each robot's adapter made
@@ -40,12 +42,18 @@ where
                     .name(format!("runtime {robot}"))
                     // The loop's frames are small; 1000 robots should not reserve 2 GiB.
                     .stack_size(256 * 1024)
-                    .spawn_scoped(scope, move || -> Result<RuntimeReport, String> {
-                        let mut runtime = Runtime::on_session(session.clone(), config)
-                            .map_err(|e| e.to_string())?;
-                        let mut robot = adapter(&session, runtime.config())?;
-                        runtime.run(robot.as_mut(), stop).map_err(|e| e.to_string())
-                    })
+                    .spawn_scoped(
+                        scope,
+                        move || -> Result<(RuntimeReport, Latencies), String> {
+                            let mut runtime = Runtime::on_session(session.clone(), config)
+                                .map_err(|e| e.to_string())?;
+                            let mut robot = adapter(&session, runtime.config())?;
+                            let report = runtime
+                                .run(robot.as_mut(), stop)
+                                .map_err(|e| e.to_string())?;
+                            Ok((report, runtime.latencies().clone()))
+                        },
+                    )
                     .map_err(|e| format!("cannot start its thread: {e}"));
                 (robot, handle)
             })
@@ -60,7 +68,18 @@ where
                 if let Err(e) = &result {
                     tracing::error!(robot = %robot, "stopped: {e}");
                 }
-                FleetOutcome { robot, result }
+                match result {
+                    Ok((report, latencies)) => FleetOutcome {
+                        robot,
+                        result: Ok(report),
+                        latencies: Some(latencies),
+                    },
+                    Err(e) => FleetOutcome {
+                        robot,
+                        result: Err(e),
+                        latencies: None,
+                    },
+                }
             })
             .collect()
     })

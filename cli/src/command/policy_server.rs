@@ -47,6 +47,12 @@ pub struct PolicyServerArgs {
     /// Largest upload accepted, in MiB.
     #[arg(long, default_value_t = 64)]
     pub max_upload_mib: usize,
+    /// Serve with failover under this name (unique in the swarm): of the servers started
+    /// with a name, the longest-running answers and the others stand by hot, taking over
+    /// when it goes; each is swapped through its own admin API [default: no failover,
+    /// always answers].
+    #[arg(long)]
+    pub failover: Option<String>,
 }
 
 impl PolicyServerArgs {
@@ -68,20 +74,32 @@ impl PolicyServerArgs {
 
 pub fn run(args: PolicyServerArgs) -> Result<()> {
     let zenoh = args.endpoints();
+    if args.failover.is_some() && zenoh.security.access_control.is_some() {
+        anyhow::bail!(
+            "--failover under the swarm's ACL is not supported yet: the ACL has no rule for the \
+             policy servers' liveliness tokens (docs/policy-server.md, Failover)"
+        );
+    }
     let mut config = ServerConfig::new(&args.swarm, args.repository, &args.token);
     config.initial_bundle = args.bundle;
     config.admin_addr = args.admin;
     config.robots = args.robots;
     config.max_upload_bytes = args.max_upload_mib << 20;
+    config.failover = args.failover;
     config.zenoh = zenoh;
     let runtime = tokio::runtime::Runtime::new().context("starting the async runtime")?;
     runtime.block_on(async move {
         let server = PolicyServer::start(config)
             .await
             .context("starting the policy server")?;
+        let role = if server.serving() {
+            "serving"
+        } else {
+            "standing by with"
+        };
         match server.active() {
             Some((name, version)) => println!(
-                "serving {name}/{version}; admin API on http://{}",
+                "{role} {name}/{version}; admin API on http://{}",
                 server.admin_addr
             ),
             None => println!(

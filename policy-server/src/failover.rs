@@ -1,0 +1,104 @@
+//! Failover between a swarm's policy servers, on Zenoh liveliness.
+//!
+//! Each server that takes part declares the token
+//! `hcswarm/<swarm>/policy-server/<start>-<name>` (`start`: its start time, nanoseconds,
+//! 20 digits) and follows every such token with history. The server whose token sorts first
+//! (the longest-running, by name between equal starts) answers; every other stands by hot.
+//! A server decides one second after it joins ([`SETTLE`], while its links come up).
+//! When the answering server's session ends (shut down, killed: its links close) its token
+//! goes, the next in order takes over and sends the answers it holds for the ticks the
+//! dead one left; a server that comes back starts later, so it stands by.
+
+use crate::service::{Inbox, ServiceShared};
+use hcswarm_core::SwarmKeys;
+use std::collections::BTreeSet;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::{Arc, Mutex};
+use zenoh::sample::SampleKind;
+
+/// How long a server listens for the others' tokens before it decides whether it serves.
+pub const SETTLE: std::time::Duration = std::time::Duration::from_secs(1);
+
+/// Serves when first among the alive, and wakes the worker on a change.
+fn decide(me: &str, alive: &BTreeSet<String>, shared: &ServiceShared, inbox: &Inbox) {
+    let first = alive.first().is_some_and(|m| m == me);
+    if shared.serving.swap(first, Ordering::AcqRel) != first {
+        if first {
+            tracing::warn!("policy server {me}: the one serving is gone; taking over");
+        } else {
+            tracing::info!(
+                "policy server {me}: {} serves; standing by",
+                alive.first().map_or("", |m| m)
+            );
+        }
+        inbox.wake();
+    }
+}
+
+/// This server's token and its view of the others'; dropped with the server.
+pub(crate) struct Membership {
+    _token: zenoh::liveliness::LivelinessToken,
+    _members: zenoh::pubsub::Subscriber<()>,
+}
+
+/// Declares this server's token and follows the swarm's, setting `shared.serving`.
+pub(crate) async fn join(
+    session: &zenoh::Session,
+    keys: &SwarmKeys,
+    name: &str,
+    shared: Arc<ServiceShared>,
+    inbox: Arc<Inbox>,
+) -> zenoh::Result<Membership> {
+    hcswarm_core::check_chunk("failover name", name).map_err(|e| e.to_string())?;
+    let root = format!("hcswarm/{}/policy-server", keys.swarm());
+    let me = format!("{:020}-{name}", hcswarm_transport::now_ns());
+    let alive = Arc::new(Mutex::new(BTreeSet::from([me.clone()])));
+    // Until the links to the other servers are up, nobody is known: decide after SETTLE.
+    let settled = Arc::new(AtomicBool::new(false));
+    let members = session
+        .liveliness()
+        .declare_subscriber(format!("{root}/*"))
+        .history(true)
+        .callback({
+            let (me, shared, alive, settled) =
+                (me.clone(), shared.clone(), alive.clone(), settled.clone());
+            move |sample| {
+                let Some(member) = sample.key_expr().as_str().rsplit('/').next() else {
+                    return;
+                };
+                let mut alive = alive.lock().unwrap_or_else(|e| e.into_inner());
+                match sample.kind() {
+                    SampleKind::Put => alive.insert(member.to_owned()),
+                    SampleKind::Delete => alive.remove(member),
+                };
+                alive.insert(me.clone());
+                if settled.load(Ordering::Acquire) {
+                    decide(&me, &alive, &shared, &inbox);
+                }
+            }
+        })
+        .await?;
+    let token = session
+        .liveliness()
+        .declare_token(format!("{root}/{me}"))
+        .await?;
+    tokio::time::sleep(SETTLE).await;
+    {
+        let alive = alive.lock().unwrap_or_else(|e| e.into_inner());
+        settled.store(true, Ordering::Release);
+        let first = alive.first().is_some_and(|m| *m == me);
+        shared.serving.store(first, Ordering::Release);
+        tracing::info!(
+            "policy server {me}: {}",
+            if first {
+                "no earlier policy server is alive; serving".to_owned()
+            } else {
+                format!("{} serves; standing by", alive.first().map_or("", |m| m))
+            }
+        );
+    }
+    Ok(Membership {
+        _token: token,
+        _members: members,
+    })
+}

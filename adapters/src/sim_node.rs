@@ -115,6 +115,18 @@ impl SimNode {
         let dropped = Arc::new(AtomicU64::new(0));
         let (tx, rx) = mpsc::channel::<WheelCommandMsg>();
         let counter = dropped.clone();
+        // Every robot's wheel key declared here: Zenoh then keeps each key's route instead of
+        // matching every command against every key it knows (a cost that grew with the team).
+        let _routes: Vec<zenoh::key_expr::KeyExpr<'static>> = config
+            .robots
+            .iter()
+            .map(|id| {
+                let key = keys
+                    .robot(id, RobotTopic::Wheels)
+                    .map_err(|e| AdapterError::Config(e.to_string()))?;
+                session.declare_keyexpr(key).wait().map_err(zenoh)
+            })
+            .collect::<Result<_, _>>()?;
         let _wheels = session
             .declare_subscriber(keys.all_robots(RobotTopic::Wheels))
             .callback(move |sample| {

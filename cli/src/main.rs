@@ -41,6 +41,8 @@ enum Command {
     /// Write a swarm's test certificate authority, a certificate per process and the
     /// access-control list, for a locked-down Zenoh (mutual TLS + ACL).
     ZenohPki(command::zenoh_pki::ZenohPkiArgs),
+    /// Run a Zenoh router: the meeting point of a swarm spread over hosts or networks.
+    ZenohRouter(command::zenoh_router::ZenohRouterArgs),
     /// Talk to a policy server's admin API; write fixture bundles.
     Models(command::models::ModelsArgs),
     /// Train a team policy on the simulator and export it as a bundle.
@@ -84,6 +86,7 @@ fn main() -> ExitCode {
         Command::Models(args) => command::models::run(args),
         Command::View(args) => command::view::run(args),
         Command::ZenohPki(args) => command::zenoh_pki::run(args),
+        Command::ZenohRouter(args) => command::zenoh_router::run(args),
         Command::Record(args) => command::record::run_record(args),
         Command::Replay(args) => command::record::run_replay(args),
         Command::Train(args) => command::train::run_train(args),

@@ -221,6 +221,10 @@ pub struct Worker {
     robot_order: Vec<String>,
     histories: HashMap<String, RobotHistory>,
     publishers: HashMap<String, zenoh::pubsub::Publisher<'static>>,
+    /// Each known robot's observation key, declared in this session so Zenoh keeps the
+    /// route of its messages instead of matching every one against every key it knows
+    /// (without it, the cost per message grew with the swarm: 46 % of a 1000-robot host).
+    declared: HashMap<String, zenoh::key_expr::KeyExpr<'static>>,
     /// A standby's newest answer per robot, and when it was computed.
     held: HashMap<String, (Instant, Vec<u8>)>,
     batches: u64,
@@ -243,6 +247,7 @@ impl Worker {
             robot_order,
             histories: HashMap::new(),
             publishers: HashMap::new(),
+            declared: HashMap::new(),
             held: HashMap::new(),
             batches: 0,
             obs: Vec::new(),
@@ -313,6 +318,7 @@ impl Worker {
                 }
                 if !self.histories.contains_key(&inc.key_robot) {
                     self.make_room();
+                    self.declare_route(&inc.key_robot);
                     let index = agent_index(&self.robot_order, &inc.key_robot);
                     self.histories.insert(
                         inc.key_robot.clone(),
@@ -462,6 +468,20 @@ impl Worker {
         {
             self.histories.remove(&oldest);
             self.publishers.remove(&oldest);
+            self.declared.remove(&oldest);
+        }
+    }
+
+    /// Declares `robot`'s observation key in this session (see `declared`).
+    fn declare_route(&mut self, robot: &str) {
+        let Ok(key) = self.keys.robot(robot, RobotTopic::Obs) else {
+            return;
+        };
+        match self.session.declare_keyexpr(key).wait() {
+            Ok(k) => {
+                self.declared.insert(robot.to_owned(), k);
+            }
+            Err(e) => tracing::warn!("cannot declare {robot}'s observation key: {e}"),
         }
     }
 

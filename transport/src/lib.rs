@@ -64,6 +64,9 @@ pub enum SessionMode {
     #[default]
     Peer,
     Client,
+    /// A Zenoh router: relays between its clients and peers and to the routers it connects
+    /// to (`hcswarm zenoh-router`).
+    Router,
 }
 
 /// Longest a put with dropping congestion control waits for its link's queue, in
@@ -88,6 +91,14 @@ pub fn zenoh_config(endpoints: &ZenohEndpoints) -> zenoh::Result<zenoh::Config> 
             }
             config.insert_json5("mode", "\"client\"")?;
             // A client started before its router keeps trying instead of exiting.
+            config.insert_json5("connect/exit_on_failure", "false")?;
+        }
+        SessionMode::Router => {
+            if endpoints.listen.is_empty() {
+                return Err("a Zenoh router needs an endpoint to listen on".into());
+            }
+            config.insert_json5("mode", "\"router\"")?;
+            // Routers it connects to may start later.
             config.insert_json5("connect/exit_on_failure", "false")?;
         }
     }

@@ -12,6 +12,7 @@ pub mod sim_node;
 pub mod train;
 pub mod view;
 pub mod zenoh_pki;
+pub mod zenoh_router;
 
 use clap::Args;
 use hcswarm_transport::{TlsIdentity, UserCredentials, ZenohEndpoints, ZenohSecurity};

@@ -1,0 +1,393 @@
+//! The swarm over real network hops: three Linux network namespaces made by the test, joined
+//! by veth pairs through a Zenoh router (`hcswarm zenoh-router`) in the first; the policy
+//! server in the second; the simulator node and three robots' runtimes (one process) in the
+//! third, every process a Zenoh client of the router. The task completes without a
+//! collision; cutting the policy server's link stops every robot within a tick and its
+//! action deadline, and restoring it resumes them. With `tc netem` (when the kernel has it),
+//! the same with 20 ms delay and 1 % loss on that link.
+//!
+//! Needs root (CI runs as root); skips, saying so, otherwise. The namespaces are deleted
+//! even when the test fails.
+
+use std::io::BufRead;
+use std::process::{Command, Stdio};
+use std::sync::mpsc;
+use std::time::{Duration, Instant, SystemTime};
+
+fn ip(args: &[&str]) -> bool {
+    Command::new("ip")
+        .args(args)
+        .stdout(Stdio::null())
+        .stderr(Stdio::null())
+        .status()
+        .is_ok_and(|s| s.success())
+}
+
+/// The namespaces and their links; deleted on drop, pass or fail.
+struct Net {
+    prefix: String,
+}
+
+impl Net {
+    fn ns(&self, which: &str) -> String {
+        format!("{}{which}", self.prefix)
+    }
+
+    /// Router `r` 10.201.1.1 -- server `s` 10.201.1.2; router 10.201.2.1 -- robots `b` 10.201.2.2.
+    fn build(tag: char) -> Option<Self> {
+        let net = Net {
+            prefix: format!("hcs{}{tag}", std::process::id() % 100_000),
+        };
+        if !ip(&["netns", "add", &net.ns("r")]) {
+            return None;
+        }
+        for n in ["s", "b"] {
+            assert!(ip(&["netns", "add", &net.ns(n)]), "ip netns add");
+        }
+        for n in ["r", "s", "b"] {
+            assert!(ip(&["-n", &net.ns(n), "link", "set", "lo", "up"]));
+        }
+        for (other, subnet) in [("s", 1), ("b", 2)] {
+            let (near, far) = (net.link("r", other), net.link(other, "r"));
+            assert!(
+                ip(&[
+                    "link",
+                    "add",
+                    &near,
+                    "netns",
+                    &net.ns("r"),
+                    "type",
+                    "veth",
+                    "peer",
+                    "name",
+                    &far,
+                    "netns",
+                    &net.ns(other)
+                ]),
+                "ip link add veth"
+            );
+            for (ns, dev, host) in [("r", &near, 1), (other, &far, 2)] {
+                let addr = format!("10.201.{subnet}.{host}/24");
+                assert!(ip(&["-n", &net.ns(ns), "addr", "add", &addr, "dev", dev]));
+                assert!(ip(&["-n", &net.ns(ns), "link", "set", dev, "up"]));
+            }
+        }
+        Some(net)
+    }
+
+    /// The veth end in `from` that leads to `to`.
+    fn link(&self, from: &str, to: &str) -> String {
+        format!("{}{from}{to}", self.prefix)
+    }
+
+    fn set_server_link(&self, up: bool) {
+        let state = if up { "up" } else { "down" };
+        assert!(ip(&[
+            "-n",
+            &self.ns("r"),
+            "link",
+            "set",
+            &self.link("r", "s"),
+            state
+        ]));
+    }
+
+    /// 20 ms delay and 1 % loss each way on the server's link; false without netem.
+    fn impair_server_link(&self) -> bool {
+        [("r", "s"), ("s", "r")].iter().all(|(a, b)| {
+            Command::new("ip")
+                .args(["netns", "exec", &self.ns(a), "tc", "qdisc", "add", "dev"])
+                .arg(self.link(a, b))
+                .args(["root", "netem", "delay", "20ms", "loss", "1%"])
+                .stderr(Stdio::null())
+                .status()
+                .is_ok_and(|s| s.success())
+        })
+    }
+}
+
+impl Drop for Net {
+    fn drop(&mut self) {
+        for n in ["r", "s", "b"] {
+            // Deleting a namespace deletes its veth ends, and their peers with them.
+            let _ = Command::new("ip")
+                .args(["netns", "del", &self.ns(n)])
+                .status();
+        }
+    }
+}
+
+/// `hcswarm` in a namespace, its output lines collected; killed on drop.
+struct Proc {
+    child: std::process::Child,
+    lines: mpsc::Receiver<String>,
+    seen: Vec<String>,
+}
+
+impl Proc {
+    fn spawn(ns: &str, args: &[&str]) -> Self {
+        let mut child = Command::new("ip")
+            .args(["netns", "exec", ns, env!("CARGO_BIN_EXE_hcswarm")])
+            .args(args)
+            .env("NO_COLOR", "1")
+            .stdout(Stdio::piped())
+            .stderr(Stdio::piped())
+            .spawn()
+            .expect("ip netns exec runs");
+        let (tx, lines) = mpsc::channel();
+        let out: Vec<Box<dyn std::io::Read + Send>> = vec![
+            Box::new(child.stdout.take().unwrap()),
+            Box::new(child.stderr.take().unwrap()),
+        ];
+        for stream in out {
+            let tx = tx.clone();
+            std::thread::spawn(move || {
+                for line in std::io::BufReader::new(stream)
+                    .lines()
+                    .map_while(Result::ok)
+                {
+                    let _ = tx.send(strip_ansi(&line));
+                }
+            });
+        }
+        Self {
+            child,
+            lines,
+            seen: Vec::new(),
+        }
+    }
+
+    fn pump(&mut self) {
+        self.seen.extend(self.lines.try_iter());
+    }
+
+    /// Waits until `count(lines)` holds, at most `secs`.
+    fn wait_until(&mut self, what: &str, secs: u64, done: impl Fn(&[String]) -> bool) {
+        let deadline = Instant::now() + Duration::from_secs(secs);
+        while !done(&self.seen) {
+            let left = deadline.saturating_duration_since(Instant::now());
+            match self
+                .lines
+                .recv_timeout(left.min(Duration::from_millis(100)))
+            {
+                Ok(line) => self.seen.push(line),
+                Err(_) if Instant::now() >= deadline => {
+                    panic!("{what} not seen in {secs} s:\n{}", self.seen.join("\n"))
+                }
+                Err(_) => {}
+            }
+        }
+    }
+
+    fn interrupt(&self) {
+        let _ = Command::new("kill")
+            .args(["-INT", &self.child.id().to_string()])
+            .status();
+    }
+
+    fn finish(mut self, secs: u64) -> Vec<String> {
+        let deadline = Instant::now() + Duration::from_secs(secs);
+        while self.child.try_wait().unwrap().is_none() {
+            assert!(Instant::now() < deadline, "did not exit in {secs} s");
+            std::thread::sleep(Duration::from_millis(50));
+        }
+        std::thread::sleep(Duration::from_millis(200));
+        self.pump();
+        std::mem::take(&mut self.seen)
+    }
+}
+
+impl Drop for Proc {
+    fn drop(&mut self) {
+        let _ = self.child.kill();
+        let _ = self.child.wait();
+    }
+}
+
+fn strip_ansi(line: &str) -> String {
+    let mut out = String::with_capacity(line.len());
+    let mut chars = line.chars();
+    while let Some(c) = chars.next() {
+        if c == '\u{1b}' {
+            for c in chars.by_ref() {
+                if c.is_ascii_alphabetic() {
+                    break;
+                }
+            }
+        } else {
+            out.push(c);
+        }
+    }
+    out
+}
+
+/// Seconds since midnight UTC of a log line's leading RFC 3339 stamp.
+fn stamp_of_day(line: &str) -> Option<f64> {
+    let time = line.split('T').nth(1)?.split('Z').next()?;
+    let mut parts = time.split(':');
+    let (h, m, s) = (parts.next()?, parts.next()?, parts.next()?);
+    Some(h.parse::<f64>().ok()? * 3600.0 + m.parse::<f64>().ok()? * 60.0 + s.parse::<f64>().ok()?)
+}
+
+fn now_of_day() -> f64 {
+    let since = SystemTime::now()
+        .duration_since(SystemTime::UNIX_EPOCH)
+        .unwrap();
+    since.as_secs_f64() % 86_400.0
+}
+
+const ROBOTS: [&str; 3] = ["robot-0", "robot-1", "robot-2"];
+
+fn swarm_over_namespaces(impaired: bool) {
+    if not_root() {
+        eprintln!("skipped: network namespaces need root (CI runs as root)");
+        return;
+    }
+    let Some(net) = Net::build(if impaired { 'i' } else { 'c' }) else {
+        eprintln!("skipped: this host cannot make network namespaces (ip netns add failed)");
+        return;
+    };
+    // With 20 ms each way the policy's round trip is about 45 ms: the deadline leaves room.
+    let deadline_ms = if impaired { "120" } else { "50" };
+    if impaired && !net.impair_server_link() {
+        eprintln!("skipped: this kernel has no netem queueing discipline (sch_netem)");
+        return;
+    }
+    let bundle = concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/../models/mappo-navigation-3/3"
+    );
+    let repository = tempfile::tempdir().unwrap();
+    let log = ["--log", "warn,hcswarm=info,hcswarm_runtime=info"];
+    let client = |router: &'static str| {
+        [
+            "--swarm",
+            "nn",
+            "--zenoh-mode",
+            "client",
+            "--connect",
+            router,
+        ]
+    };
+    let mut router = Proc::spawn(
+        &net.ns("r"),
+        &["zenoh-router", "--listen", "tcp/0.0.0.0:7447"],
+    );
+    router.wait_until("the router", 30, |l| {
+        l.iter().any(|l| l.contains("listening"))
+    });
+    let server_args: Vec<&str> = ["policy-server", "--bundle", bundle, "--token", "t"]
+        .into_iter()
+        .chain(["--admin", "127.0.0.1:0", "--repository"])
+        .chain([repository.path().to_str().unwrap()])
+        .chain(client("tcp/10.201.1.1:7447"))
+        .chain(log)
+        .collect();
+    let mut server = Proc::spawn(&net.ns("s"), &server_args);
+    server.wait_until("the server", 60, |l| {
+        l.iter().any(|l| l.contains("serving"))
+    });
+    let node_args: Vec<&str> = ["sim-node", "--real-time", "--seed", "1"]
+        .into_iter()
+        .chain(client("tcp/10.201.2.1:7447"))
+        .chain(log)
+        .collect();
+    let node = Proc::spawn(&net.ns("b"), &node_args);
+    let runtime_args: Vec<&str> = ["runtime", "--robots", "robot-0..2"]
+        .into_iter()
+        .chain(["--action-deadline-ms", deadline_ms])
+        .chain(client("tcp/10.201.2.1:7447"))
+        .chain(log)
+        .collect();
+    let mut runtimes = Proc::spawn(&net.ns("b"), &runtime_args);
+    // Let the robots drive a while, then cut the policy server's link for 2 s.
+    std::thread::sleep(Duration::from_secs(6));
+    runtimes.pump();
+    let stops_before = runtimes
+        .seen
+        .iter()
+        .filter(|l| l.contains("stopped:"))
+        .count();
+    let cut = now_of_day();
+    net.set_server_link(false);
+    runtimes.wait_until("every robot stopping", 10, |lines| {
+        ROBOTS.iter().all(|r| {
+            lines
+                .iter()
+                .any(|l| l.contains("stopped: no action") && l.contains(&format!("robot={r}")))
+        })
+    });
+    std::thread::sleep(Duration::from_secs(2));
+    net.set_server_link(true);
+    runtimes.wait_until("every robot running again", 30, |lines| {
+        ROBOTS.iter().all(|r| {
+            lines
+                .iter()
+                .any(|l| l.contains(" running") && l.contains(&format!("robot={r}")))
+        })
+    });
+    let node_out = node.finish(180);
+    runtimes.interrupt();
+    let runtime_out = runtimes.finish(30);
+    server.interrupt();
+    router.interrupt();
+
+    assert_eq!(
+        stops_before,
+        0,
+        "no robot stopped before the cut:\n{}",
+        runtime_out.join("\n")
+    );
+    // The first tick after the cut waits one action deadline: at most a control period
+    // (100 ms) for that tick, its deadline, and 50 ms of logging and scheduling.
+    let bound = 0.1 + deadline_ms.parse::<f64>().unwrap() / 1000.0 + 0.05;
+    for r in ROBOTS {
+        let line = runtime_out
+            .iter()
+            .find(|l| l.contains("stopped: no action") && l.contains(&format!("robot={r}")))
+            .unwrap();
+        let after = stamp_of_day(line).unwrap() - cut;
+        assert!(
+            (0.0..=bound).contains(&after),
+            "{r} stopped {after:.3} s after the cut (bound {bound} s): {line}"
+        );
+        println!("{r} stopped {:.0} ms after the cut", after * 1000.0);
+    }
+    let row = node_out
+        .iter()
+        .find(|l| l.starts_with("| 0 |"))
+        .unwrap_or_else(|| panic!("no episode row:\n{}", node_out.join("\n")));
+    let cells: Vec<&str> = row.split('|').map(str::trim).collect();
+    assert_eq!(cells[3], "true", "completed: {row}");
+    assert_eq!(cells[4], "0", "no collision: {row}");
+    println!(
+        "{row} (deadline {deadline_ms} ms{})",
+        if impaired {
+            ", 20 ms delay and 1 % loss"
+        } else {
+            ""
+        }
+    );
+}
+
+fn not_root() -> bool {
+    // The effective uid, from the kernel's view of this process.
+    std::fs::read_to_string("/proc/self/status")
+        .ok()
+        .and_then(|s| {
+            s.lines()
+                .find(|l| l.starts_with("Uid:"))
+                .and_then(|l| l.split_whitespace().nth(2).map(|u| u != "0"))
+        })
+        .unwrap_or(true)
+}
+
+#[test]
+fn a_swarm_across_namespaces_stops_on_a_cut_link_and_resumes() {
+    swarm_over_namespaces(false);
+}
+
+#[test]
+fn a_swarm_across_namespaces_drives_with_delay_and_loss() {
+    swarm_over_namespaces(true);
+}

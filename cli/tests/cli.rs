@@ -31,6 +31,7 @@ fn every_subcommand_documents_its_defaults() {
         "export",
         "plot",
         "experiment",
+        "zenoh-router",
     ] {
         // Every nested subcommand must build (clap checks argument names when it does).
         if sub == "models" {

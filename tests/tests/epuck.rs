@@ -1,7 +1,9 @@
 //! Emulated E-puck2s in closed loop: the emulator speaks the firmware's Wi-Fi protocol over
 //! the simulator's dynamics and publishes motion-capture poses; each robot's runtime drives
 //! its robot through the E-puck2 adapter (TCP) with its percept assembled from the pose
-//! topic, the policy server serves the bundled Rendezvous model. Real time, 10 Hz. Faults:
+//! topic, every robot's runtime in one process over one Zenoh session (one host driving
+//! the team, one Wi-Fi link per robot), the policy server serves the bundled Rendezvous
+//! model. Real time, 10 Hz. Faults:
 //! a Wi-Fi cut; a lost track and a capture topic full of forged, broken and stale poses.
 
 use hcswarm_adapters::PoseCounts;
@@ -82,6 +84,8 @@ fn run_emulated_with(
     let emulator = EpuckEmulator::start(emulator).unwrap();
 
     let stop = Arc::new(AtomicBool::new(false));
+    // One host drives every robot: one Zenoh session, one Wi-Fi link per robot.
+    let host = open_session(&peer()).unwrap();
     let runtimes: Vec<_> = emulator
         .addresses()
         .iter()
@@ -90,9 +94,9 @@ fn run_emulated_with(
             let robot = format!("robot-{i}");
             let config = RuntimeConfig::new(SWARM, &robot, task.clone(), peer());
             let epuck = EpuckConfig::new(&addr.to_string());
-            let stop = stop.clone();
+            let (stop, host) = (stop.clone(), host.clone());
             std::thread::spawn(move || -> RobotRun {
-                let mut runtime = Runtime::connect(config).unwrap();
+                let mut runtime = Runtime::on_session(host, config).unwrap();
                 let task = runtime.config().task.clone();
                 let mut adapter =
                     EpuckAdapter::new(runtime.session(), SWARM, &robot, &task, &epuck).unwrap();

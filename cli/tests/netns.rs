@@ -126,7 +126,7 @@ struct Proc {
 
 impl Proc {
     fn spawn(ns: &str, args: &[&str]) -> Self {
-        let mut child = Command::new("ip")
+        let child = Command::new("ip")
             .args(["netns", "exec", ns, env!("CARGO_BIN_EXE_hcswarm")])
             .args(args)
             .env("NO_COLOR", "1")
@@ -134,6 +134,10 @@ impl Proc {
             .stderr(Stdio::piped())
             .spawn()
             .expect("ip netns exec runs");
+        Self::from_child(child)
+    }
+
+    fn from_child(mut child: std::process::Child) -> Self {
         let (tx, lines) = mpsc::channel();
         let out: Vec<Box<dyn std::io::Read + Send>> = vec![
             Box::new(child.stdout.take().unwrap()),
@@ -238,6 +242,114 @@ fn now_of_day() -> f64 {
 
 const ROBOTS: [&str; 3] = ["robot-0", "robot-1", "robot-2"];
 
+/// This test binary again, in a namespace, as the raw Zenoh ping or echo (`ROLE_ENV`).
+const ROLE_ENV: &str = "HCSWARM_NETNS_ROLE";
+const PINGS: usize = 200;
+
+/// The raw baseline: a Zenoh client that echoes every ping (`echo ROUTER`), or one that
+/// sends `PINGS` pings of an observation's size at 50 Hz and prints the round trips'
+/// p50 and p99 (`ping ROUTER`), with the runtime's publisher settings (express, drop).
+#[test]
+fn zenoh_ping_child() {
+    use zenoh::Wait;
+    let Ok(role) = std::env::var(ROLE_ENV) else {
+        return;
+    };
+    let (role, router) = role.split_once(' ').unwrap();
+    let mut zenoh = hcswarm_transport::ZenohEndpoints::new(&[], &[router.to_owned()]);
+    zenoh.mode = hcswarm_transport::SessionMode::Client;
+    let session = hcswarm_transport::open_session(&zenoh).unwrap();
+    let publisher = |key: &str| {
+        session
+            .declare_publisher(key.to_owned())
+            .congestion_control(zenoh::qos::CongestionControl::Drop)
+            .express(true)
+            .wait()
+            .unwrap()
+    };
+    if role == "echo" {
+        let pong = publisher("hcswarm/nnping/pong");
+        let _echo = session
+            .declare_subscriber("hcswarm/nnping/ping")
+            .callback(move |s| {
+                let _ = pong.put(s.payload().clone()).wait();
+            })
+            .wait()
+            .unwrap();
+        println!("echoing");
+        std::thread::sleep(Duration::from_secs(120));
+        return;
+    }
+    let (tx, rx) = mpsc::channel();
+    let _pongs = session
+        .declare_subscriber("hcswarm/nnping/pong")
+        .callback(move |s| {
+            let _ = tx.send(s.payload().to_bytes().to_vec());
+        })
+        .wait()
+        .unwrap();
+    let ping = publisher("hcswarm/nnping/ping");
+    let mut rtts = Vec::new();
+    let mut payload = vec![0u8; 300];
+    let deadline = Instant::now() + Duration::from_secs(60);
+    let mut sent_count = 0u64;
+    while rtts.len() < PINGS && Instant::now() < deadline {
+        sent_count += 1;
+        payload[..8].copy_from_slice(&sent_count.to_le_bytes());
+        let sent = Instant::now();
+        ping.put(payload.clone()).wait().unwrap();
+        while let Ok(back) = rx.recv_timeout(Duration::from_millis(500)) {
+            if back[..8] == payload[..8] {
+                rtts.push(sent.elapsed().as_secs_f64() * 1000.0);
+                break;
+            }
+        }
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    rtts.sort_by(f64::total_cmp);
+    let q = |p: f64| rtts[((rtts.len() - 1) as f64 * p) as usize];
+    println!(
+        "PING {} p50 {:.2} ms p99 {:.2} ms",
+        rtts.len(),
+        q(0.5),
+        q(0.99)
+    );
+}
+
+/// Runs this test binary's ping child in namespace `ns`.
+fn raw_child(ns: &str, role: &str) -> Proc {
+    let child = Command::new("ip")
+        .args(["netns", "exec", ns])
+        .arg(std::env::current_exe().unwrap())
+        .args([
+            "--exact",
+            "zenoh_ping_child",
+            "--nocapture",
+            "--test-threads",
+            "1",
+        ])
+        .env(ROLE_ENV, role)
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .expect("the test binary runs");
+    Proc::from_child(child)
+}
+
+/// The value after `what` in `line`, a number of milliseconds.
+fn ms_after(line: &str, what: &str) -> f64 {
+    let at = line
+        .find(what)
+        .unwrap_or_else(|| panic!("no {what:?} in {line}"))
+        + what.len();
+    line[at..]
+        .split_whitespace()
+        .next()
+        .unwrap()
+        .parse()
+        .unwrap()
+}
+
 fn swarm_over_namespaces(impaired: bool) {
     if not_root() {
         eprintln!("skipped: network namespaces need root (CI runs as root)");
@@ -287,6 +399,20 @@ fn swarm_over_namespaces(impaired: bool) {
     server.wait_until("the server", 60, |l| {
         l.iter().any(|l| l.contains("serving"))
     });
+    // The raw baseline over the same hops, in the same run: robots' side to server's side.
+    let mut echo = raw_child(&net.ns("s"), "echo tcp/10.201.1.1:7447");
+    echo.wait_until("the echo", 30, |l| l.iter().any(|l| l.contains("echoing")));
+    let mut ping = raw_child(&net.ns("b"), "ping tcp/10.201.2.1:7447");
+    ping.wait_until("the pings", 90, |l| l.iter().any(|l| l.contains("PING ")));
+    let raw = ping
+        .seen
+        .iter()
+        .find(|l| l.contains("PING "))
+        .unwrap()
+        .clone();
+    // The harness prints the test's name before its output on the same line.
+    let raw = raw[raw.find("PING ").unwrap()..].to_owned();
+    drop((echo, ping));
     let node_args: Vec<&str> = ["sim-node", "--real-time", "--seed", "1"]
         .into_iter()
         .chain(client("tcp/10.201.2.1:7447"))
@@ -367,6 +493,20 @@ fn swarm_over_namespaces(impaired: bool) {
         } else {
             ""
         }
+    );
+    // The policy's round trip through the router (observation out to action in, inference
+    // included) against the raw ping-pong over the same hops.
+    let robot0 = runtime_out
+        .iter()
+        .find(|l| l.starts_with("robot-0:"))
+        .unwrap();
+    let policy = &robot0[robot0.find("policy p50").unwrap()..];
+    let (policy50, policy99) = (ms_after(policy, "p50 "), ms_after(policy, "p99 "));
+    let (raw50, raw99) = (ms_after(&raw, "p50 "), ms_after(&raw, "p99 "));
+    println!(
+        "across the namespaces: policy round trip p50 {policy50:.2} ms, p99 {policy99:.2} ms; raw Zenoh ping-pong p50 {raw50:.2} ms, p99 {raw99:.2} ms; ratios {:.2}x, {:.2}x",
+        policy50 / raw50,
+        policy99 / raw99
     );
 }
 

@@ -7,7 +7,7 @@ use hcswarm_adapters::epuck::{EpuckAdapter, EpuckConfig};
 use hcswarm_adapters::mocap::BodyMap;
 use hcswarm_adapters::{RobotAdapter, SimAdapter};
 use hcswarm_core::{Point, TargetPercept, Task};
-use hcswarm_runtime::RuntimeConfig;
+use hcswarm_runtime::{RuntimeConfig, Stage};
 use hcswarm_sim::TaskConfig;
 use std::path::PathBuf;
 use std::time::Duration;
@@ -163,16 +163,33 @@ pub fn run(args: RuntimeArgs) -> Result<()> {
     let mut failed = 0;
     for outcome in &outcomes {
         match &outcome.result {
-            Ok(report) => println!(
-                "{}: {} ticks, {} stopped, {} held without sensing, {} filter interventions, {} late actions, {} dropped",
-                outcome.robot,
-                report.ticks,
-                report.stopped_ticks,
-                report.sense_failures,
-                report.interventions,
-                report.late_actions,
-                report.dropped
-            ),
+            Ok(report) => {
+                // The policy's round trip and the whole loop, p50 / p99.
+                let stages = outcome.latencies.as_ref().map_or(String::new(), |l| {
+                    [Stage::Policy, Stage::Total]
+                        .iter()
+                        .map(|&stage| {
+                            let h = l.histogram(stage);
+                            format!(
+                                ", {} p50 {:.2} ms p99 {:.2} ms",
+                                stage.name(),
+                                h.value_at_quantile(0.5) as f64 / 1000.0,
+                                h.value_at_quantile(0.99) as f64 / 1000.0
+                            )
+                        })
+                        .collect()
+                });
+                println!(
+                    "{}: {} ticks, {} stopped, {} held without sensing, {} filter interventions, {} late actions, {} dropped{stages}",
+                    outcome.robot,
+                    report.ticks,
+                    report.stopped_ticks,
+                    report.sense_failures,
+                    report.interventions,
+                    report.late_actions,
+                    report.dropped
+                )
+            }
             Err(e) => {
                 failed += 1;
                 eprintln!("{}: {e}", outcome.robot);

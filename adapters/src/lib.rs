@@ -94,4 +94,15 @@ pub trait RobotAdapter: Send {
     fn dropped(&self) -> u64 {
         0
     }
+
+    /// Has `waker` called whenever a percept arrives, so one worker can step many robots
+    /// without polling them; `false` when the adapter cannot (its robot then gets a thread
+    /// of its own, blocking in [`RobotAdapter::sense`]).
+    fn set_waker(&mut self, waker: Waker) -> bool {
+        let _ = waker;
+        false
+    }
 }
+
+/// Called when something a control loop waits for has arrived.
+pub type Waker = std::sync::Arc<dyn Fn() + Send + Sync>;

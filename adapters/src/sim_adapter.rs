@@ -19,6 +19,7 @@ pub struct SimAdapter {
     percepts: mpsc::Receiver<PerceptMsg>,
     wheels: Publisher<'static>,
     dropped: Arc<AtomicU64>,
+    waker: Arc<std::sync::OnceLock<crate::Waker>>,
     _subscriber: Subscriber<()>,
 }
 
@@ -26,6 +27,17 @@ impl SimAdapter {
     /// Subscribes to `robot`'s percepts on `session`; the simulator node starts once every
     /// robot's adapter listens.
     pub fn new(session: &zenoh::Session, swarm: &str, robot: &str) -> Result<Self, AdapterError> {
+        Self::with_express(session, swarm, robot, true)
+    }
+
+    /// As [`SimAdapter::new`], its wheel commands express or batched (a fleet of many robots
+    /// on one session: [`hcswarm_transport::express_for`]).
+    pub fn with_express(
+        session: &zenoh::Session,
+        swarm: &str,
+        robot: &str,
+        express: bool,
+    ) -> Result<Self, AdapterError> {
         let keys = SwarmKeys::new(swarm).map_err(|e| AdapterError::Config(e.to_string()))?;
         let key = |topic| {
             keys.robot(robot, topic)
@@ -35,19 +47,24 @@ impl SimAdapter {
         let wheels = session
             .declare_publisher(key(RobotTopic::Wheels)?)
             .congestion_control(zenoh::qos::CongestionControl::Block)
-            .express(true)
+            .express(express)
             .wait()
             .map_err(zenoh)?;
         let (tx, percepts) = mpsc::channel();
         let dropped = Arc::new(AtomicU64::new(0));
         let counter = dropped.clone();
         let me = robot.to_owned();
+        let waker = Arc::new(std::sync::OnceLock::<crate::Waker>::new());
+        let wake = waker.clone();
         let subscriber = session
             .declare_subscriber(key(RobotTopic::Percept)?)
             .callback(
                 move |sample| match PerceptMsg::from_bytes(&sample.payload().to_bytes()) {
                     Ok(msg) if msg.robot == me => {
                         let _ = tx.send(msg);
+                        if let Some(wake) = wake.get() {
+                            wake();
+                        }
                     }
                     _ => {
                         counter.fetch_add(1, Ordering::Relaxed);
@@ -61,6 +78,7 @@ impl SimAdapter {
             percepts,
             wheels,
             dropped,
+            waker,
             _subscriber: subscriber,
         })
     }
@@ -109,5 +127,9 @@ impl RobotAdapter for SimAdapter {
 
     fn dropped(&self) -> u64 {
         self.dropped.load(Ordering::Relaxed)
+    }
+
+    fn set_waker(&mut self, waker: crate::Waker) -> bool {
+        self.waker.set(waker).is_ok()
     }
 }

@@ -150,7 +150,7 @@ impl SimNode {
                 session
                     .declare_publisher(key)
                     .congestion_control(zenoh::qos::CongestionControl::Block)
-                    .express(true)
+                    .express(hcswarm_transport::express_for(n))
                     .wait()
                     .map_err(zenoh)?,
             );

@@ -521,8 +521,9 @@ impl Worker {
                 .session
                 .declare_publisher(key)
                 .congestion_control(zenoh::qos::CongestionControl::Drop)
-                // Sent at once, not held back for batching: a control loop waits on it.
-                .express(true)
+                // Sent at once, not held back for batching: a control loop waits on it; for a
+                // large swarm batched with the others of its batch (`express_for`).
+                .express(hcswarm_transport::express_for(self.publishers.len() + 1))
                 .wait();
             match publisher {
                 Ok(p) => {

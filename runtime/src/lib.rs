@@ -34,7 +34,7 @@ pub use fleet::{FleetOutcome, parse_robot_ids, run_fleet};
 pub use latency::{Latencies, Stage};
 pub use metrics::RuntimeMetrics;
 
-use hcswarm_adapters::{BodyKind, RobotAdapter, Sensed};
+use hcswarm_adapters::{BodyKind, RobotAdapter, Sensed, Waker};
 use hcswarm_core::{
     ActionMsg, NeighbourPercept, OBSERVATION_LAYOUT_VERSION, ObservationMsg, Obstacle, RobotMode,
     RobotTopic, StatusMsg, SwarmKeys, WIRE_VERSION, WheelSpeeds, WireError, WireMessage,
@@ -81,7 +81,16 @@ pub struct RuntimeConfig {
     /// region stays to be avoided until the body is tracked again. By default 2 s.
     #[serde(default = "default_lost_track_limit")]
     pub lost_track_limit: Duration,
+    /// Observations go out express (each a batch of its own, out at once). By default on;
+    /// [`run_fleet`] turns it off for more than [`hcswarm_transport::EXPRESS_UP_TO_ROBOTS`]
+    /// robots on one session, where batching their messages is cheaper and faster.
+    #[serde(default = "default_express")]
+    pub express: bool,
     pub zenoh: ZenohEndpoints,
+}
+
+fn default_express() -> bool {
+    true
 }
 
 impl RuntimeConfig {
@@ -98,6 +107,7 @@ impl RuntimeConfig {
             policy_timeout: Duration::from_secs(30),
             metrics_addr: None,
             lost_track_limit: default_lost_track_limit(),
+            express: true,
             task,
             zenoh,
         }
@@ -142,6 +152,60 @@ pub struct RuntimeReport {
     pub refused_actions: u64,
 }
 
+/// A tick between its observation going out and its action coming in.
+#[derive(Clone, Debug)]
+struct Begun {
+    started: Instant,
+    published: Instant,
+    /// Why the observation did not go out: the tick stops the robot without waiting.
+    unpublished: Option<String>,
+}
+
+/// Where a polled control loop is.
+enum Phase {
+    /// Waiting for a percept.
+    Sensing,
+    /// The observation is out; waiting for its action until the deadline.
+    Awaiting { sensed: Box<Sensed>, begun: Begun },
+}
+
+/// A control loop stepped by [`Runtime::poll`].
+pub(crate) struct Polled {
+    lp: LoopState,
+    phase: Phase,
+    last_sensed: Instant,
+    /// After an adapter error: not before this.
+    retry_at: Option<Instant>,
+}
+
+impl Polled {
+    pub(crate) fn new(config: &RuntimeConfig) -> Self {
+        Self {
+            lp: LoopState::new(config),
+            phase: Phase::Sensing,
+            last_sensed: Instant::now(),
+            retry_at: None,
+        }
+    }
+}
+
+/// What the control loop carries from tick to tick.
+struct LoopState {
+    reason: Option<String>,
+    last_status: Option<Instant>,
+    obs: Vec<f32>,
+}
+
+impl LoopState {
+    fn new(config: &RuntimeConfig) -> Self {
+        Self {
+            reason: None,
+            last_status: None,
+            obs: vec![0.0; observation_size(config.task.task)],
+        }
+    }
+}
+
 /// A robot's runtime, connected to its swarm.
 pub struct Runtime {
     config: RuntimeConfig,
@@ -157,6 +221,8 @@ pub struct Runtime {
     metrics_addr: Option<SocketAddr>,
     reported_dropped: u64,
     report: RuntimeReport,
+    /// Called when an action arrives (a fleet's shared worker), once set.
+    waker: Arc<std::sync::OnceLock<Waker>>,
     _action_subscriber: Subscriber<()>,
     // Dropping it stops the metrics server.
     _metrics_shutdown: Option<tokio::sync::oneshot::Sender<()>>,
@@ -194,7 +260,7 @@ impl Runtime {
         let observations = session
             .declare_publisher(key(RobotTopic::Obs)?)
             .congestion_control(zenoh::qos::CongestionControl::Drop)
-            .express(true)
+            .express(config.express)
             .wait()
             .map_err(zenoh)?;
         let status = session
@@ -205,12 +271,17 @@ impl Runtime {
         let dropped_actions = Arc::new(AtomicU64::new(0));
         let counter = dropped_actions.clone();
         let robot = config.robot.clone();
+        let waker = Arc::new(std::sync::OnceLock::<Waker>::new());
+        let wake = waker.clone();
         let action_subscriber = session
             .declare_subscriber(key(RobotTopic::Action)?)
             .callback(
                 move |sample| match ActionMsg::from_bytes(&sample.payload().to_bytes()) {
                     Ok(msg) if msg.robot == robot => {
                         let _ = tx.send(msg);
+                        if let Some(wake) = wake.get() {
+                            wake();
+                        }
                     }
                     Ok(_) | Err(WireError::Malformed { .. }) | Err(WireError::Version { .. }) => {
                         counter.fetch_add(1, Ordering::Relaxed);
@@ -263,6 +334,7 @@ impl Runtime {
             metrics_addr,
             reported_dropped: 0,
             report: RuntimeReport::default(),
+            waker,
             _action_subscriber: action_subscriber,
             _metrics_shutdown: metrics_shutdown,
         })
@@ -300,52 +372,40 @@ impl Runtime {
         robot: &mut dyn RobotAdapter,
         stop: &AtomicBool,
     ) -> Result<RuntimeReport, RuntimeError> {
-        let mut reason: Option<String> = None;
-        let mut last_status: Option<Instant> = None;
-        let mut obs = vec![0.0; observation_size(self.config.task.task)];
+        let mut lp = LoopState::new(&self.config);
         while !stop.load(Ordering::Relaxed) {
             let sensed = robot.sense(self.config.sense_timeout);
             if stop.load(Ordering::Relaxed) {
                 break;
             }
-            if !matches!(sensed, Ok(Some(_))) {
-                self.report.sense_failures += 1;
-                self.metrics.sense_failures.inc();
-            }
             let cause = match sensed {
-                Err(e) => {
-                    robot.stop();
-                    Some(format!("adapter: {e}"))
-                }
-                Ok(None) => {
-                    robot.stop();
-                    Some("no fresh sensing".to_owned())
-                }
-                Ok(Some(sensed)) => self.tick(robot, &sensed, &mut obs),
+                Ok(Some(sensed)) => match self.begin_tick(robot, &sensed, &mut lp.obs) {
+                    Ok(begun) => {
+                        let action = match begun.unpublished {
+                            None => self.await_action(
+                                &sensed,
+                                begun.published + self.config.action_deadline,
+                            ),
+                            Some(_) => None,
+                        };
+                        self.finish_tick(robot, &sensed, begun, action)
+                    }
+                    Err(cause) => Some(cause),
+                },
+                Ok(None) => self.sense_failed(robot, None),
+                Err(e) => self.sense_failed(robot, Some(e)),
             };
             if matches!(cause.as_deref(), Some(c) if c.starts_with("adapter")) {
                 // A lost link: do not spin while the adapter reconnects.
                 std::thread::sleep(self.config.sense_timeout / 3);
             }
-            let changed = cause != reason;
-            if changed {
-                match &cause {
-                    Some(c) => tracing::warn!(robot = %self.config.robot, "stopped: {c}"),
-                    None => tracing::info!(robot = %self.config.robot, "running"),
-                }
-            }
-            reason = cause;
-            self.metrics.stopped.set(i64::from(reason.is_some()));
-            let dropped = self.dropped_actions.load(Ordering::Relaxed) + robot.dropped();
-            self.metrics
-                .dropped
-                .inc_by(dropped.saturating_sub(self.reported_dropped));
-            self.reported_dropped = dropped;
-            if changed || last_status.is_none_or(|t| t.elapsed() >= self.config.status_period) {
-                self.publish_status(&reason, robot.dropped());
-                last_status = Some(Instant::now());
-            }
+            self.after_tick(robot, &mut lp, cause);
         }
+        Ok(self.shut_down(robot))
+    }
+
+    /// Stops the robot and publishes the last status; the whole run's report.
+    fn shut_down(&mut self, robot: &mut dyn RobotAdapter) -> RuntimeReport {
         robot.stop();
         // A last status with the whole run's figures, for whoever watches.
         self.publish_status(
@@ -353,28 +413,84 @@ impl Runtime {
             robot.dropped(),
         );
         self.report.dropped = self.dropped_actions.load(Ordering::Relaxed) + robot.dropped();
-        Ok(self.report.clone())
+        self.report.clone()
     }
 
-    /// One control tick on a fresh percept; the reason the robot is stopped, if it is.
-    fn tick(
+    /// No fresh percept (`None`) or a failed adapter: the robot stops; the reason.
+    fn sense_failed(
+        &mut self,
+        robot: &mut dyn RobotAdapter,
+        error: Option<hcswarm_adapters::AdapterError>,
+    ) -> Option<String> {
+        self.report.sense_failures += 1;
+        self.metrics.sense_failures.inc();
+        robot.stop();
+        Some(match error {
+            Some(e) => format!("adapter: {e}"),
+            None => "no fresh sensing".to_owned(),
+        })
+    }
+
+    /// After each tick or sensing failure: the log on a change of mode, the metrics, and
+    /// the status when due.
+    fn after_tick(
+        &mut self,
+        robot: &mut dyn RobotAdapter,
+        lp: &mut LoopState,
+        cause: Option<String>,
+    ) {
+        let changed = cause != lp.reason;
+        if changed {
+            match &cause {
+                Some(c) => tracing::warn!(robot = %self.config.robot, "stopped: {c}"),
+                None => tracing::info!(robot = %self.config.robot, "running"),
+            }
+        }
+        lp.reason = cause;
+        self.metrics.stopped.set(i64::from(lp.reason.is_some()));
+        let dropped = self.dropped_actions.load(Ordering::Relaxed) + robot.dropped();
+        self.metrics
+            .dropped
+            .inc_by(dropped.saturating_sub(self.reported_dropped));
+        self.reported_dropped = dropped;
+        if changed
+            || lp
+                .last_status
+                .is_none_or(|t| t.elapsed() >= self.config.status_period)
+        {
+            self.publish_status(&lp.reason, robot.dropped());
+            lp.last_status = Some(Instant::now());
+        }
+    }
+
+    /// The first half of a tick on a fresh percept: the observation encoded and published
+    /// (or why it could not go out). `Err` with the reason the robot stops when the percept
+    /// is refused.
+    fn begin_tick(
         &mut self,
         robot: &mut dyn RobotAdapter,
         sensed: &Sensed,
         obs: &mut [f32],
-    ) -> Option<String> {
+    ) -> Result<Begun, String> {
         let started = Instant::now();
         self.report.ticks += 1;
         self.metrics.ticks.inc();
         self.record(Stage::Sense, now_ns().saturating_sub(sensed.stamp_ns));
+        let stop = |this: &mut Self, robot: &mut dyn RobotAdapter, cause: String| {
+            robot.stop();
+            this.report.stopped_ticks += 1;
+            this.metrics.stopped_ticks.inc();
+            Err(cause)
+        };
         if let Some(part) = sensed.percept.invalid_part() {
             // Refused whole: nothing of it reaches the policy or the filter.
-            robot.stop();
             self.report.refused_percepts += 1;
             self.metrics.refused_percepts.inc();
-            self.report.stopped_ticks += 1;
-            self.metrics.stopped_ticks.inc();
-            return Some(format!("refused percept: {part} is not a valid number"));
+            return stop(
+                self,
+                robot,
+                format!("refused percept: {part} is not a valid number"),
+            );
         }
         let task = &self.config.task;
         encode_observation(task.task, &task.encoder(), &sensed.percept, obs)
@@ -390,15 +506,29 @@ impl Runtime {
             obs: obs.to_vec(),
         };
         let published = Instant::now();
-        let mut cause = None;
-        if let Err(e) = self.observations.put(msg.to_bytes()).wait() {
-            cause = Some(format!("cannot publish the observation: {e}"));
-        }
-        let action = if cause.is_none() {
-            self.await_action(sensed, published + self.config.action_deadline)
-        } else {
-            None
-        };
+        let unpublished = self
+            .observations
+            .put(msg.to_bytes())
+            .wait()
+            .err()
+            .map(|e| format!("cannot publish the observation: {e}"));
+        Ok(Begun {
+            started,
+            published,
+            unpublished,
+        })
+    }
+
+    /// The second half of a tick: the action (or none by the deadline) through the filter to
+    /// the wheels; the reason the robot is stopped, if it is.
+    fn finish_tick(
+        &mut self,
+        robot: &mut dyn RobotAdapter,
+        sensed: &Sensed,
+        begun: Begun,
+        action: Option<ActionMsg>,
+    ) -> Option<String> {
+        let mut cause = begun.unpublished.clone();
         let action = match action {
             Some(a) if !a.action.iter().all(|v| v.is_finite()) => {
                 self.report.refused_actions += 1;
@@ -410,7 +540,7 @@ impl Runtime {
         };
         let wheels = match action {
             Some(action) => {
-                self.record(Stage::Policy, published.elapsed().as_nanos() as u64);
+                self.record(Stage::Policy, begun.published.elapsed().as_nanos() as u64);
                 let filtered = Instant::now();
                 let wheels = self.filtered_wheels(sensed, action.action);
                 self.record(Stage::Filter, filtered.elapsed().as_nanos() as u64);
@@ -432,13 +562,99 @@ impl Runtime {
             cause = Some(format!("adapter: {e}"));
         }
         self.record(Stage::Actuate, actuated.elapsed().as_nanos() as u64);
-        self.record(Stage::Loop, started.elapsed().as_nanos() as u64);
+        self.record(Stage::Loop, begun.started.elapsed().as_nanos() as u64);
         self.record(Stage::Total, now_ns().saturating_sub(sensed.stamp_ns));
         if cause.is_some() {
             self.report.stopped_ticks += 1;
             self.metrics.stopped_ticks.inc();
         }
         cause
+    }
+
+    /// Has `waker` called whenever an action for this robot arrives (set once).
+    pub(crate) fn set_waker(&self, waker: Waker) {
+        let _ = self.waker.set(waker);
+    }
+
+    /// Steps the control loop as far as it can go without blocking: the same ticks, deadlines,
+    /// fail-safe and statuses as [`Runtime::run`], for a worker that steps many robots. Returns
+    /// when it must be stepped again if nothing wakes it sooner.
+    pub(crate) fn poll(&mut self, robot: &mut dyn RobotAdapter, p: &mut Polled) -> Instant {
+        let now = Instant::now();
+        loop {
+            match std::mem::replace(&mut p.phase, Phase::Sensing) {
+                Phase::Awaiting { sensed, begun } => {
+                    let deadline = begun.published + self.config.action_deadline;
+                    let action = self.poll_action(&sensed);
+                    if action.is_none() && now < deadline {
+                        p.phase = Phase::Awaiting { sensed, begun };
+                        return deadline;
+                    }
+                    let cause = self.finish_tick(robot, &sensed, begun, action);
+                    self.after_tick(robot, &mut p.lp, cause);
+                }
+                Phase::Sensing => {
+                    if let Some(at) = p.retry_at.filter(|&at| now < at) {
+                        return at;
+                    }
+                    p.retry_at = None;
+                    match robot.sense(Duration::ZERO) {
+                        Ok(Some(sensed)) => {
+                            p.last_sensed = now;
+                            match self.begin_tick(robot, &sensed, &mut p.lp.obs) {
+                                Ok(begun) if begun.unpublished.is_none() => {
+                                    p.phase = Phase::Awaiting {
+                                        sensed: Box::new(sensed),
+                                        begun,
+                                    };
+                                }
+                                Ok(begun) => {
+                                    let cause = self.finish_tick(robot, &sensed, begun, None);
+                                    self.after_tick(robot, &mut p.lp, cause);
+                                }
+                                Err(cause) => self.after_tick(robot, &mut p.lp, Some(cause)),
+                            }
+                        }
+                        Ok(None) => {
+                            let due = p.last_sensed + self.config.sense_timeout;
+                            if now < due {
+                                return due;
+                            }
+                            let cause = self.sense_failed(robot, None);
+                            self.after_tick(robot, &mut p.lp, cause);
+                            p.last_sensed = now;
+                            return now + self.config.sense_timeout;
+                        }
+                        Err(e) => {
+                            let cause = self.sense_failed(robot, Some(e));
+                            self.after_tick(robot, &mut p.lp, cause);
+                            // A lost link: do not spin while the adapter reconnects.
+                            let at = now + self.config.sense_timeout / 3;
+                            p.retry_at = Some(at);
+                            return at;
+                        }
+                    }
+                }
+            }
+        }
+    }
+
+    /// Ends a polled loop: the robot stopped, the last status out; the run's report.
+    pub(crate) fn finish_polled(&mut self, robot: &mut dyn RobotAdapter) -> RuntimeReport {
+        self.shut_down(robot)
+    }
+
+    /// The action answering `sensed` if it has come; answers to earlier ticks are discarded
+    /// and counted.
+    fn poll_action(&mut self, sensed: &Sensed) -> Option<ActionMsg> {
+        while let Ok(msg) = self.actions.try_recv() {
+            if msg.episode == sensed.episode && msg.seq == sensed.seq {
+                return Some(msg);
+            }
+            self.report.late_actions += 1;
+            self.metrics.late_actions.inc();
+        }
+        None
     }
 
     /// The action answering `sensed`, waiting until `deadline`; answers to earlier ticks are

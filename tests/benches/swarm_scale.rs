@@ -144,7 +144,7 @@ fn child(n: usize) {
                 &session,
                 configs,
                 |session, config| {
-                    SimAdapter::new(session, SWARM, &config.robot)
+                    SimAdapter::with_express(session, SWARM, &config.robot, config.express)
                         .map(|a| Box::new(a) as Box<dyn RobotAdapter>)
                         .map_err(|e| e.to_string())
                 },

@@ -1,7 +1,9 @@
 //! Many robots in one process: forty runtimes over one Zenoh session (a team large enough
 //! for the grown arena and the simulator's grid), the simulator node in lock-step and the
-//! policy server. One robot's control loop panics mid-episode: it alone stops, every other
-//! robot acts on every tick.
+//! policy server. The robots are stepped by the fleet's shared workers, but for one whose
+//! adapter cannot wake a worker (it gets a thread of its own). One robot's control loop
+//! panics mid-episode on a shared worker: it alone stops, every other robot acts on every
+//! tick.
 
 use hcswarm_adapters::{
     AdapterError, RobotAdapter, Sensed, SimAdapter, SimNode, SimNodeConfig, StepMode,
@@ -20,6 +22,7 @@ const ROBOTS: usize = 40;
 const TICKS: u32 = 40;
 const FAULTY: &str = "robot-5";
 const FAULT_AT_TICK: u64 = 10;
+const THREADED: &str = "robot-7";
 
 /// A simulated robot whose control loop panics on its tenth percept.
 struct Faulty {
@@ -29,15 +32,36 @@ struct Faulty {
 
 impl RobotAdapter for Faulty {
     fn sense(&mut self, timeout: Duration) -> Result<Option<Sensed>, AdapterError> {
-        self.sensed += 1;
-        assert!(self.sensed < FAULT_AT_TICK, "the injected fault");
-        self.inner.sense(timeout)
+        let sensed = self.inner.sense(timeout)?;
+        if sensed.is_some() {
+            self.sensed += 1;
+            assert!(self.sensed < FAULT_AT_TICK, "the injected fault");
+        }
+        Ok(sensed)
     }
     fn actuate(&mut self, sensed: &Sensed, wheels: WheelSpeeds) -> Result<(), AdapterError> {
         self.inner.actuate(sensed, wheels)
     }
     fn stop(&mut self) {
         self.inner.stop()
+    }
+    fn set_waker(&mut self, waker: hcswarm_adapters::Waker) -> bool {
+        self.inner.set_waker(waker)
+    }
+}
+
+/// A simulated robot whose adapter cannot wake a shared worker.
+struct Threaded(SimAdapter);
+
+impl RobotAdapter for Threaded {
+    fn sense(&mut self, timeout: Duration) -> Result<Option<Sensed>, AdapterError> {
+        self.0.sense(timeout)
+    }
+    fn actuate(&mut self, sensed: &Sensed, wheels: WheelSpeeds) -> Result<(), AdapterError> {
+        self.0.actuate(sensed, wheels)
+    }
+    fn stop(&mut self) {
+        self.0.stop()
     }
 }
 
@@ -90,12 +114,13 @@ fn forty_robots_share_a_session_and_one_robots_fault_stops_it_alone() {
                 &session,
                 configs,
                 |session, config| {
-                    let inner = SimAdapter::new(session, SWARM, &config.robot)
-                        .map_err(|e| e.to_string())?;
-                    Ok(if config.robot == FAULTY {
-                        Box::new(Faulty { inner, sensed: 0 }) as Box<dyn RobotAdapter>
-                    } else {
-                        Box::new(inner)
+                    let inner =
+                        SimAdapter::with_express(session, SWARM, &config.robot, config.express)
+                            .map_err(|e| e.to_string())?;
+                    Ok(match config.robot.as_str() {
+                        FAULTY => Box::new(Faulty { inner, sensed: 0 }) as Box<dyn RobotAdapter>,
+                        THREADED => Box::new(Threaded(inner)),
+                        _ => Box::new(inner),
                     })
                 },
                 &stop,

@@ -69,6 +69,17 @@ pub enum SessionMode {
     Router,
 }
 
+/// A process that publishes for at most this many robots sends each message express (a
+/// batch of its own, out at once: the lowest latency); beyond, messages are batched, which
+/// for a burst of a thousand robots' messages costs a few writes instead of a thousand
+/// (`tests/benches/swarm_scale.rs`: at 1000 robots, CPU 1.80 -> 0.50 cores, p50 88 -> 19 ms).
+pub const EXPRESS_UP_TO_ROBOTS: usize = 32;
+
+/// Whether a process publishing for `robots` robots sends express ([`EXPRESS_UP_TO_ROBOTS`]).
+pub fn express_for(robots: usize) -> bool {
+    robots <= EXPRESS_UP_TO_ROBOTS
+}
+
 /// Longest a put with dropping congestion control waits for its link's queue, in
 /// microseconds, before the message is dropped.
 pub const DROP_WAIT_US: u64 = 5_000;
@@ -115,9 +126,11 @@ pub fn zenoh_config(endpoints: &ZenohEndpoints) -> zenoh::Result<zenoh::Config> 
     // peer). Zenoh drops a message when no batch of its priority's queue frees within
     // `wait_before_drop`; with express messages (one batch each) and Zenoh's 2 batches a
     // queue, a 1 ms scheduling hiccup of its transmit task on a busy 2-core host dropped a
-    // third action published in one burst. A 4-batch queue and a 5 ms wait, bounded and far
-    // below a 50 ms action deadline, keep those; a link that is really stalled still drops.
-    config.insert_json5("transport/link/tx/queue/size/data", "4")?;
+    // third action published in one burst. A 16-batch queue and a 5 ms wait, bounded and far
+    // below a 50 ms action deadline, keep those, and the bursts of a process that publishes
+    // for hundreds of robots at once (the node's percepts, a fleet's observations: 4 batches
+    // dropped 4 % of a 1000-robot swarm's messages); a link that is really stalled still drops.
+    config.insert_json5("transport/link/tx/queue/size/data", "16")?;
     config.insert_json5(
         "transport/link/tx/queue/congestion_control/drop/wait_before_drop",
         &DROP_WAIT_US.to_string(),

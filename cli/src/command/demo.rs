@@ -381,7 +381,7 @@ fn run_stack(args: &DemoArgs) -> Result<()> {
         let stop = stop.clone();
         runtimes.push(std::thread::spawn(move || {
             let adapter = |session: &zenoh::Session, config: &RuntimeConfig| {
-                SimAdapter::new(session, swarm, &config.robot)
+                SimAdapter::with_express(session, swarm, &config.robot, config.express)
                     .map(|a| Box::new(a) as Box<dyn hcswarm_adapters::RobotAdapter>)
                     .map_err(|e| e.to_string())
             };

@@ -143,7 +143,7 @@ pub fn run(args: RuntimeArgs) -> Result<()> {
      -> std::result::Result<Box<dyn RobotAdapter>, String> {
         match args.adapter {
             AdapterKind::Sim => Ok(Box::new(
-                SimAdapter::new(session, &swarm, &config.robot)
+                SimAdapter::with_express(session, &swarm, &config.robot, config.express)
                     .map_err(|e| format!("connecting to the simulator node: {e}"))?,
             )),
             AdapterKind::Epuck => {

@@ -371,8 +371,11 @@ async fn hot_swap_and_rollback_under_load_lose_nothing() {
     let mut h = start(&dir.path().join("repo"), Some(v1), 1 << 20).await;
 
     // Stream observations from a second task while the admin calls run, tick by tick as
-    // runtimes do: both robots' observations, then both answers.
+    // runtimes do: both robots' observations, then both answers; until 100 ticks after the
+    // rollback (however long the validations take), at least 600.
     let publisher = h.client.clone();
+    let rolled_back = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
+    let done = rolled_back.clone();
     let streaming = tokio::spawn(async move {
         let (tx, mut answered) = mpsc::unbounded_channel();
         let _answers = publisher
@@ -384,7 +387,12 @@ async fn hot_swap_and_rollback_under_load_lose_nothing() {
             })
             .await
             .unwrap();
-        for seq in 0..600u64 {
+        let mut after = 0;
+        let mut seq = 0u64;
+        while seq < 600 || after < 100 {
+            if done.load(std::sync::atomic::Ordering::Acquire) {
+                after += 1;
+            }
             for r in ["a", "b"] {
                 let msg = observation(r, 1, seq, Task::Rendezvous);
                 publisher
@@ -398,7 +406,9 @@ async fn hot_swap_and_rollback_under_load_lose_nothing() {
                 let s = timeout(STEP, answered.recv()).await.unwrap().unwrap();
                 got += usize::from(s == seq);
             }
+            seq += 1;
         }
+        seq
     });
     tokio::time::sleep(Duration::from_millis(60)).await;
     let (status, body) = h.upload("rdv", "2", &bundle_files(&v2), Some(TOKEN)).await;
@@ -412,9 +422,13 @@ async fn hot_swap_and_rollback_under_load_lose_nothing() {
     let (status, body) = h.post("/v2/repository/rollback").await;
     assert_eq!(status, 200, "{body}");
     assert_eq!(body["active"]["version"], "1");
-    timeout(STEP, streaming).await.unwrap().unwrap();
+    rolled_back.store(true, std::sync::atomic::Ordering::Release);
+    let ticks = timeout(Duration::from_secs(60), streaming)
+        .await
+        .unwrap()
+        .unwrap();
 
-    let actions = h.collect(1200).await;
+    let actions = h.collect(2 * ticks as usize).await;
     let mut versions: HashMap<String, Vec<(u64, String)>> = HashMap::new();
     for a in actions {
         versions
@@ -427,7 +441,7 @@ async fn hot_swap_and_rollback_under_load_lose_nothing() {
         let seqs: Vec<u64> = v.iter().map(|x| x.0).collect();
         assert_eq!(
             seqs,
-            (0..600).collect::<Vec<_>>(),
+            (0..ticks).collect::<Vec<_>>(),
             "robot {robot}: every observation answered once"
         );
         let mut switches: Vec<String> = v.iter().map(|x| x.1.clone()).collect();

@@ -329,7 +329,7 @@ fn run_stack(args: &DemoArgs) -> Result<()> {
         None
     };
 
-    // One runtime per robot, each on its own thread and Zenoh session.
+    // One runtime per robot, each with its own session up to 10 robots (see below).
     let node_config = {
         let mut c = SimNodeConfig::new(swarm, task.clone(), client());
         c.seed = args.seed;

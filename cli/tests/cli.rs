@@ -1,6 +1,9 @@
 //! The `hcswarm` binary as a user runs it.
 
+mod support;
+
 use std::process::Command;
+use support::{Proc, first_episode};
 
 fn hcswarm(args: &[&str]) -> std::process::Output {
     Command::new(env!("CARGO_BIN_EXE_hcswarm"))
@@ -898,89 +901,6 @@ seeds = [1, 2]
     assert!(stderr(&out).contains("arm bad"), "{}", stderr(&out));
 }
 
-/// A child process whose output lines are read on a thread, so a test can wait for one.
-struct Process {
-    process: std::process::Child,
-    lines: std::sync::mpsc::Receiver<String>,
-    seen: Vec<String>,
-}
-
-impl Process {
-    fn spawn(args: &[&str]) -> Self {
-        let mut process = Command::new(env!("CARGO_BIN_EXE_hcswarm"))
-            .args(args)
-            .stdout(std::process::Stdio::piped())
-            .stderr(std::process::Stdio::piped())
-            .spawn()
-            .expect("the binary runs");
-        let (tx, lines) = std::sync::mpsc::channel();
-        for stream in [
-            Box::new(process.stdout.take().unwrap()) as Box<dyn std::io::Read + Send>,
-            Box::new(process.stderr.take().unwrap()),
-        ] {
-            let tx = tx.clone();
-            std::thread::spawn(move || {
-                use std::io::BufRead;
-                for line in std::io::BufReader::new(stream)
-                    .lines()
-                    .map_while(Result::ok)
-                {
-                    let _ = tx.send(line);
-                }
-            });
-        }
-        Self {
-            process,
-            lines,
-            seen: Vec::new(),
-        }
-    }
-
-    /// Waits for a line containing `text`, at most `secs` seconds.
-    fn wait_for(&mut self, text: &str, secs: u64) -> String {
-        let deadline = std::time::Instant::now() + std::time::Duration::from_secs(secs);
-        loop {
-            if let Some(line) = self.seen.iter().find(|l| l.contains(text)) {
-                return line.clone();
-            }
-            let left = deadline.saturating_duration_since(std::time::Instant::now());
-            match self.lines.recv_timeout(left) {
-                Ok(line) => self.seen.push(line),
-                Err(_) => panic!(
-                    "no line with {text:?} in {secs} s; saw:\n{}",
-                    self.seen.join("\n")
-                ),
-            }
-        }
-    }
-
-    fn signal(&self, signal: &str) {
-        let pid = self.process.id().to_string();
-        assert!(
-            Command::new("kill")
-                .args([signal, &pid])
-                .status()
-                .unwrap()
-                .success()
-        );
-    }
-
-    /// Everything it printed until it exits.
-    fn finish(mut self, secs: u64) -> Vec<String> {
-        let deadline = std::time::Instant::now() + std::time::Duration::from_secs(secs);
-        while self.process.try_wait().unwrap().is_none() {
-            assert!(
-                std::time::Instant::now() < deadline,
-                "it did not exit in {secs} s"
-            );
-            std::thread::sleep(std::time::Duration::from_millis(50));
-        }
-        std::thread::sleep(std::time::Duration::from_millis(200));
-        self.seen.extend(self.lines.try_iter());
-        self.seen
-    }
-}
-
 /// Two policy servers with failover serve a real-time swarm (simulator node, three robots'
 /// runtimes in one process, every part a process of its own); the serving one is killed
 /// with SIGKILL mid-episode: the standby takes over, no robot stops for a tick, the episode
@@ -1009,7 +929,7 @@ fn a_killed_policy_server_fails_over_and_no_robot_stops() {
         .into_iter()
         .chain(common)
         .collect();
-    let node = Process::spawn(&node_args);
+    let node = Proc::hcswarm(&node_args);
     let server = |name: &str, repo: &tempfile::TempDir| {
         let repo = repo.path().to_str().unwrap().to_owned();
         let args: Vec<String> = ["policy-server", "--bundle", bundle, "--token", "t"]
@@ -1026,7 +946,7 @@ fn a_killed_policy_server_fails_over_and_no_robot_stops() {
             .chain(peer)
             .map(str::to_owned)
             .collect();
-        Process::spawn(&args.iter().map(String::as_str).collect::<Vec<_>>())
+        Proc::hcswarm(&args.iter().map(String::as_str).collect::<Vec<_>>())
     };
     let mut primary = server("a", &repo_a);
     primary.wait_for("serving mappo-navigation-3/3", 60);
@@ -1037,26 +957,22 @@ fn a_killed_policy_server_fails_over_and_no_robot_stops() {
         .chain(common)
         .chain(peer)
         .collect();
-    let runtimes = Process::spawn(&runtime_args);
+    let runtimes = Proc::hcswarm(&runtime_args);
     // Mid-episode: the node has run for 5 s of its episode (the task takes about 30 s).
     std::thread::sleep(std::time::Duration::from_secs(5));
-    primary.signal("-KILL");
+    assert!(primary.signal("-KILL"));
     standby.wait_for("taking over", 10);
     let mut restarted = server("a", &repo_a);
     restarted.wait_for("standing by with", 60);
     let node_out = node.finish(120);
-    runtimes.signal("-INT");
+    assert!(runtimes.signal("-INT"));
     let runtime_out = runtimes.finish(30);
-    restarted.signal("-INT");
-    standby.signal("-INT");
+    assert!(restarted.signal("-INT"));
+    assert!(standby.signal("-INT"));
     let standby_out = standby.finish(30);
     restarted.finish(30);
 
-    let row = node_out
-        .iter()
-        .find(|l| l.starts_with("| 0 |"))
-        .unwrap_or_else(|| panic!("no episode row:\n{}", node_out.join("\n")));
-    let cells: Vec<&str> = row.split('|').map(str::trim).collect();
+    let (row, cells) = first_episode(&node_out);
     assert_eq!(cells[3], "true", "completed: {row}");
     assert_eq!(cells[4], "0", "no collision: {row}");
     assert_eq!(cells[5], "0", "no late tick: {row}");

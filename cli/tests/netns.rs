@@ -9,10 +9,12 @@
 //! Needs root (CI runs as root); skips, saying so, otherwise. The namespaces are deleted
 //! even when the test fails.
 
-use std::io::BufRead;
+mod support;
+
 use std::process::{Command, Stdio};
 use std::sync::mpsc;
 use std::time::{Duration, Instant, SystemTime};
+use support::{Proc, first_episode};
 
 fn ip(args: &[&str]) -> bool {
     Command::new("ip")
@@ -117,112 +119,14 @@ impl Drop for Net {
     }
 }
 
-/// `hcswarm` in a namespace, its output lines collected; killed on drop.
-struct Proc {
-    child: std::process::Child,
-    lines: mpsc::Receiver<String>,
-    seen: Vec<String>,
-}
-
-impl Proc {
-    fn spawn(ns: &str, args: &[&str]) -> Self {
-        let child = Command::new("ip")
-            .args(["netns", "exec", ns, env!("CARGO_BIN_EXE_hcswarm")])
-            .args(args)
-            .env("NO_COLOR", "1")
-            .stdout(Stdio::piped())
-            .stderr(Stdio::piped())
-            .spawn()
-            .expect("ip netns exec runs");
-        Self::from_child(child)
-    }
-
-    fn from_child(mut child: std::process::Child) -> Self {
-        let (tx, lines) = mpsc::channel();
-        let out: Vec<Box<dyn std::io::Read + Send>> = vec![
-            Box::new(child.stdout.take().unwrap()),
-            Box::new(child.stderr.take().unwrap()),
-        ];
-        for stream in out {
-            let tx = tx.clone();
-            std::thread::spawn(move || {
-                for line in std::io::BufReader::new(stream)
-                    .lines()
-                    .map_while(Result::ok)
-                {
-                    let _ = tx.send(strip_ansi(&line));
-                }
-            });
-        }
-        Self {
-            child,
-            lines,
-            seen: Vec::new(),
-        }
-    }
-
-    fn pump(&mut self) {
-        self.seen.extend(self.lines.try_iter());
-    }
-
-    /// Waits until `count(lines)` holds, at most `secs`.
-    fn wait_until(&mut self, what: &str, secs: u64, done: impl Fn(&[String]) -> bool) {
-        let deadline = Instant::now() + Duration::from_secs(secs);
-        while !done(&self.seen) {
-            let left = deadline.saturating_duration_since(Instant::now());
-            match self
-                .lines
-                .recv_timeout(left.min(Duration::from_millis(100)))
-            {
-                Ok(line) => self.seen.push(line),
-                Err(_) if Instant::now() >= deadline => {
-                    panic!("{what} not seen in {secs} s:\n{}", self.seen.join("\n"))
-                }
-                Err(_) => {}
-            }
-        }
-    }
-
-    fn interrupt(&self) {
-        let _ = Command::new("kill")
-            .args(["-INT", &self.child.id().to_string()])
-            .status();
-    }
-
-    fn finish(mut self, secs: u64) -> Vec<String> {
-        let deadline = Instant::now() + Duration::from_secs(secs);
-        while self.child.try_wait().unwrap().is_none() {
-            assert!(Instant::now() < deadline, "did not exit in {secs} s");
-            std::thread::sleep(Duration::from_millis(50));
-        }
-        std::thread::sleep(Duration::from_millis(200));
-        self.pump();
-        std::mem::take(&mut self.seen)
-    }
-}
-
-impl Drop for Proc {
-    fn drop(&mut self) {
-        let _ = self.child.kill();
-        let _ = self.child.wait();
-    }
-}
-
-fn strip_ansi(line: &str) -> String {
-    let mut out = String::with_capacity(line.len());
-    let mut chars = line.chars();
-    while let Some(c) = chars.next() {
-        if c == '\u{1b}' {
-            for c in chars.by_ref() {
-                if c.is_ascii_alphabetic() {
-                    break;
-                }
-            }
-        } else {
-            out.push(c);
-        }
-    }
-    out
+/// `hcswarm ARGS` in namespace `ns`.
+fn in_namespace(ns: &str, args: &[&str]) -> Proc {
+    let mut command = Command::new("ip");
+    command
+        .args(["netns", "exec", ns, env!("CARGO_BIN_EXE_hcswarm")])
+        .args(args)
+        .env("NO_COLOR", "1");
+    Proc::start(command)
 }
 
 /// Seconds since midnight UTC of a log line's leading RFC 3339 stamp.
@@ -318,7 +222,8 @@ fn zenoh_ping_child() {
 
 /// Runs this test binary's ping child in namespace `ns`.
 fn raw_child(ns: &str, role: &str) -> Proc {
-    let child = Command::new("ip")
+    let mut command = Command::new("ip");
+    command
         .args(["netns", "exec", ns])
         .arg(std::env::current_exe().unwrap())
         .args([
@@ -328,12 +233,8 @@ fn raw_child(ns: &str, role: &str) -> Proc {
             "--test-threads",
             "1",
         ])
-        .env(ROLE_ENV, role)
-        .stdout(Stdio::piped())
-        .stderr(Stdio::piped())
-        .spawn()
-        .expect("the test binary runs");
-    Proc::from_child(child)
+        .env(ROLE_ENV, role);
+    Proc::start(command)
 }
 
 /// The value after `what` in `line`, a number of milliseconds.
@@ -381,7 +282,7 @@ fn swarm_over_namespaces(impaired: bool) {
             router,
         ]
     };
-    let mut router = Proc::spawn(
+    let mut router = in_namespace(
         &net.ns("r"),
         &["zenoh-router", "--listen", "tcp/0.0.0.0:7447"],
     );
@@ -395,7 +296,7 @@ fn swarm_over_namespaces(impaired: bool) {
         .chain(client("tcp/10.201.1.1:7447"))
         .chain(log)
         .collect();
-    let mut server = Proc::spawn(&net.ns("s"), &server_args);
+    let mut server = in_namespace(&net.ns("s"), &server_args);
     server.wait_until("the server", 60, |l| {
         l.iter().any(|l| l.contains("serving"))
     });
@@ -418,14 +319,14 @@ fn swarm_over_namespaces(impaired: bool) {
         .chain(client("tcp/10.201.2.1:7447"))
         .chain(log)
         .collect();
-    let node = Proc::spawn(&net.ns("b"), &node_args);
+    let node = in_namespace(&net.ns("b"), &node_args);
     let runtime_args: Vec<&str> = ["runtime", "--robots", "robot-0..2"]
         .into_iter()
         .chain(["--action-deadline-ms", deadline_ms])
         .chain(client("tcp/10.201.2.1:7447"))
         .chain(log)
         .collect();
-    let mut runtimes = Proc::spawn(&net.ns("b"), &runtime_args);
+    let mut runtimes = in_namespace(&net.ns("b"), &runtime_args);
     // Let the robots drive a while, then cut the policy server's link for 2 s.
     std::thread::sleep(Duration::from_secs(6));
     runtimes.pump();
@@ -453,10 +354,10 @@ fn swarm_over_namespaces(impaired: bool) {
         })
     });
     let node_out = node.finish(180);
-    runtimes.interrupt();
+    runtimes.signal("-INT");
     let runtime_out = runtimes.finish(30);
-    server.interrupt();
-    router.interrupt();
+    server.signal("-INT");
+    router.signal("-INT");
 
     assert_eq!(
         stops_before,
@@ -479,11 +380,7 @@ fn swarm_over_namespaces(impaired: bool) {
         );
         println!("{r} stopped {:.0} ms after the cut", after * 1000.0);
     }
-    let row = node_out
-        .iter()
-        .find(|l| l.starts_with("| 0 |"))
-        .unwrap_or_else(|| panic!("no episode row:\n{}", node_out.join("\n")));
-    let cells: Vec<&str> = row.split('|').map(str::trim).collect();
+    let (row, cells) = first_episode(&node_out);
     assert_eq!(cells[3], "true", "completed: {row}");
     assert_eq!(cells[4], "0", "no collision: {row}");
     println!(

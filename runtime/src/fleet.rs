@@ -224,15 +224,14 @@ fn step_shared(
             continue;
         }
         let robot = runtime.config().robot.clone();
-        let outcome =
-            match catch_unwind(AssertUnwindSafe(|| runtime.finish_polled(adapter.as_mut()))) {
-                Ok(report) => FleetOutcome {
-                    robot,
-                    result: Ok(report),
-                    latencies: Some(runtime.latencies().clone()),
-                },
-                Err(_) => FleetOutcome::failed(robot, "its shutdown panicked".into()),
-            };
+        let outcome = match catch_unwind(AssertUnwindSafe(|| runtime.shut_down(adapter.as_mut()))) {
+            Ok(report) => FleetOutcome {
+                robot,
+                result: Ok(report),
+                latencies: Some(runtime.latencies().clone()),
+            },
+            Err(_) => FleetOutcome::failed(robot, "its shutdown panicked".into()),
+        };
         outcomes.push((*i, outcome));
     }
     outcomes

@@ -153,7 +153,7 @@ pub struct RuntimeReport {
 }
 
 /// A tick between its observation going out and its action coming in.
-#[derive(Clone, Debug)]
+#[derive(Debug)]
 struct Begun {
     started: Instant,
     published: Instant,
@@ -404,8 +404,9 @@ impl Runtime {
         Ok(self.shut_down(robot))
     }
 
-    /// Stops the robot and publishes the last status; the whole run's report.
-    fn shut_down(&mut self, robot: &mut dyn RobotAdapter) -> RuntimeReport {
+    /// Stops the robot and publishes the last status; the whole run's report (also how a
+    /// fleet's worker ends a polled loop).
+    pub(crate) fn shut_down(&mut self, robot: &mut dyn RobotAdapter) -> RuntimeReport {
         robot.stop();
         // A last status with the whole run's figures, for whoever watches.
         self.publish_status(
@@ -528,7 +529,7 @@ impl Runtime {
         begun: Begun,
         action: Option<ActionMsg>,
     ) -> Option<String> {
-        let mut cause = begun.unpublished.clone();
+        let mut cause = begun.unpublished;
         let action = match action {
             Some(a) if !a.action.iter().all(|v| v.is_finite()) => {
                 self.report.refused_actions += 1;
@@ -637,11 +638,6 @@ impl Runtime {
                 }
             }
         }
-    }
-
-    /// Ends a polled loop: the robot stopped, the last status out; the run's report.
-    pub(crate) fn finish_polled(&mut self, robot: &mut dyn RobotAdapter) -> RuntimeReport {
-        self.shut_down(robot)
     }
 
     /// The action answering `sensed` if it has come; answers to earlier ticks are discarded

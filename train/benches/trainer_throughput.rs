@@ -28,9 +28,9 @@ fn main() {
         .and_then(|v| v.parse().ok())
         .unwrap_or(5);
     println!(
-        "| algorithm | task | N | threads | filter in the loop | agent-steps/s | env-steps/s | rollout share | update (s) |"
+        "| algorithm | task | N | threads | filter in the loop | agent-steps/s | env-steps/s | rollout share | update (s) | rollout (s) | builders (s) |"
     );
-    println!("|---|---|---|---|---|---|---|---|---|");
+    println!("|---|---|---|---|---|---|---|---|---|---|---|");
     for task in list("HCSWARM_BENCH_TASKS", "rendezvous,navigation") {
         let task: Task = task.parse().expect("a task name");
         for agents in list("HCSWARM_BENCH_AGENTS", "3,5,10") {
@@ -52,21 +52,29 @@ fn main() {
                         };
                         let mut trainer = Trainer::new(config, Device::flex().autodiff()).unwrap();
                         trainer.step().unwrap();
-                        let (mut steps, mut rollout, mut update) = (0u64, 0.0, 0.0);
+                        let (mut steps, mut rollout, mut update, mut builders) =
+                            (0u64, 0.0, 0.0, 0.0);
                         for _ in 0..updates {
                             let m = trainer.step().unwrap();
                             steps += (trainer.config().batch_env_steps()) as u64;
                             rollout += m.rollout_s;
                             update += m.update_s;
+                            builders += if m.builder_s.is_finite() {
+                                m.builder_s
+                            } else {
+                                0.0
+                            };
                         }
                         let secs = rollout + update;
                         println!(
-                            "| {} | {task} | {agents} | {threads} | {safety} | {:.3e} | {:.3e} | {:.0} % | {:.3} |",
+                            "| {} | {task} | {agents} | {threads} | {safety} | {:.3e} | {:.3e} | {:.0} % | {:.3} | {:.3} | {:.3} |",
                             algo.name(),
                             (steps * agents as u64) as f64 / secs,
                             steps as f64 / secs,
                             100.0 * rollout / secs,
-                            update / updates as f64
+                            update / updates as f64,
+                            rollout / updates as f64,
+                            builders / updates as f64
                         );
                     }
                 }

@@ -370,15 +370,14 @@ impl Checkpoint {
                 .collect(),
             critic: Critic::from_parts(&self.critic.to_mlp().expect("checked on load"), &device)
                 .valid(),
-            consensus: self
-                .consensus(&device)
-                .expect("checked on load")
-                .map(|c| ActingConsensus {
-                    config: c.config.clone(),
-                    obs_dim: c.obs_dim,
-                    students: c.students().valid(),
-                    attention: c.attention().valid(),
-                }),
+            consensus: self.consensus(&device).expect("checked on load").map(|c| {
+                ActingConsensus::new(
+                    c.config.clone(),
+                    c.obs_dim,
+                    c.students().valid(),
+                    c.attention().valid(),
+                )
+            }),
         }
     }
 

@@ -232,6 +232,11 @@ pub struct ConsensusConfig {
     /// layer's class is a fixed hash of the robot's history (the network is unchanged).
     /// With `classes = 1`, the other control, the consensus is a constant.
     pub frozen_students: bool,
+    /// The attention's output projection starts at zero, so `c_att` starts at 0 for every
+    /// class tuple and the actor and critic begin as the constant-consensus network; the
+    /// consensus enters only as the PPO loss finds it useful. Off: an orthogonal start.
+    #[serde(default)]
+    pub zero_output: bool,
 }
 
 impl Default for ConsensusConfig {
@@ -251,6 +256,7 @@ impl Default for ConsensusConfig {
             epochs: 1,
             minibatches: 16,
             frozen_students: false,
+            zero_output: false,
         }
     }
 }

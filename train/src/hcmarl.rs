@@ -61,7 +61,10 @@ impl Attention {
         let class_embedding = normal(k * c);
         let layer_embedding = normal(l * c);
         let mut projection = || orthogonal_matrix(c, c, 1.0, rng);
-        let [q, kk, v, o] = [projection(), projection(), projection(), projection()];
+        let [q, kk, v, mut o] = [projection(), projection(), projection(), projection()];
+        if config.zero_output {
+            o.iter_mut().for_each(|w| *w = 0.0);
+        }
         Self::from_values(
             &[class_embedding, layer_embedding, q, kk, v, o],
             config,
@@ -344,16 +347,17 @@ impl Consensus {
                     let idx = &chunk[range];
                     let weight = idx.len() as f32 / chunk.len() as f32;
                     let copy = crate::ppo::graph_copy(&students);
-                    let mut mb = Vec::with_capacity(idx.len() * per_sample);
-                    for &i in idx {
-                        mb.extend_from_slice(&histories[i * per_sample..(i + 1) * per_sample]);
-                    }
                     let rows = idx.len() * agents;
                     let mut total = None;
                     let mut teacher_means = Vec::with_capacity(c.layers);
                     for (i, student) in copy.layers.iter().enumerate() {
                         let m = i + 1;
-                        let input = this.layer_input(&mb, rows, m);
+                        // Layer m's rows straight from the stored histories of these samples.
+                        let mut input = Vec::with_capacity(rows * m * d);
+                        for &sample in idx {
+                            let stored = &histories[sample * per_sample..(sample + 1) * per_sample];
+                            layer_input_into(&c, d, stored, agents, m, &mut input);
+                        }
                         let x = matrix(input, rows, m * d, device);
                         let t_logits = teachers[i].forward(x.clone().inner());
                         teacher_means.push(to_vec(t_logits.clone().mean_dim(0) * weight));
@@ -501,15 +505,26 @@ pub fn layer_input(
     rows: usize,
     m: usize,
 ) -> Vec<f32> {
+    let mut out = Vec::with_capacity(rows * m * obs_dim);
+    layer_input_into(config, obs_dim, histories, rows, m, &mut out);
+    out
+}
+
+/// [`layer_input`], appended to `out`.
+fn layer_input_into(
+    config: &ConsensusConfig,
+    obs_dim: usize,
+    histories: &[f32],
+    rows: usize,
+    m: usize,
+    out: &mut Vec<f32>,
+) {
     let (h, d, s) = (config.history(), obs_dim, config.stride);
-    let mut out = Vec::with_capacity(rows * m * d);
-    for r in 0..rows {
-        let history = &histories[r * h * d..(r + 1) * h * d];
+    for history in histories.chunks_exact(h * d).take(rows) {
         for j in 0..m {
             out.extend_from_slice(&history[j * s * d..(j * s + 1) * d]);
         }
     }
-    out
 }
 
 /// Each row's class per layer, `[rows, L]`: the student's first maximal logit (ONNX ArgMax's
@@ -704,6 +719,32 @@ mod tests {
             attention_before,
             "the DINO step must leave the attention alone"
         );
+    }
+
+    #[test]
+    fn a_zero_output_projection_starts_every_consensus_at_zero_and_changes_nothing_else() {
+        let device = Device::flex().autodiff();
+        let orthogonal = ConsensusConfig::default();
+        let zero = ConsensusConfig {
+            zero_output: true,
+            ..ConsensusConfig::default()
+        };
+        let a = Consensus::new(&orthogonal, 5, &mut crate::nets::init_rng(3), &device);
+        let b = Consensus::new(&zero, 5, &mut crate::nets::init_rng(3), &device);
+        let (va, vb) = (a.attention().values(), b.attention().values());
+        assert_eq!(
+            va[..5],
+            vb[..5],
+            "embeddings and q/k/v as the orthogonal start"
+        );
+        assert!(va[5].iter().any(|&w| w != 0.0));
+        assert!(vb[5].iter().all(|&w| w == 0.0));
+        // Every class tuple of K = 4, L = 3.
+        let tuples: Vec<u8> = (0..64u8).flat_map(|t| [t % 4, t / 4 % 4, t / 16]).collect();
+        let c_att = to_vec(b.attention().forward_classes(&tuples, 4, &device));
+        assert!(c_att.iter().all(|&v| v == 0.0));
+        let c_att = to_vec(a.attention().forward_classes(&tuples, 4, &device));
+        assert!(c_att.iter().any(|&v| v != 0.0));
     }
 
     #[test]

@@ -11,7 +11,7 @@ use crate::rollout::{Rollout, StepEnd};
 use crate::value_norm::ValueNorm;
 use burn::module::Module;
 use burn::optim::ModuleOptimizer;
-use burn::tensor::{Device, Tensor};
+use burn::tensor::Device;
 use hcswarm_core::{ObservationHistory, Task};
 use hcswarm_sim::{BatchedEnv, EpisodeInfo};
 use rand::{Rng, SeedableRng};
@@ -145,6 +145,52 @@ pub struct ActingConsensus {
     pub obs_dim: usize,
     pub students: crate::hcmarl::Students,
     pub attention: crate::hcmarl::Attention,
+    /// `c_att` of each class tuple met so far: the acting attention never changes, and a
+    /// rollout meets at most K^L tuples, so after its first steps no attention runs.
+    c_att: std::sync::Mutex<std::collections::HashMap<Vec<u8>, Vec<f32>>>,
+}
+
+impl ActingConsensus {
+    pub fn new(
+        config: crate::config::ConsensusConfig,
+        obs_dim: usize,
+        students: crate::hcmarl::Students,
+        attention: crate::hcmarl::Attention,
+    ) -> Self {
+        Self {
+            config,
+            obs_dim,
+            students,
+            attention,
+            c_att: Default::default(),
+        }
+    }
+
+    /// `c_att` `[rows, C]` of `classes` `[rows, L]`, the attention run only on tuples it has
+    /// not met before.
+    pub fn c_att(&self, classes: &[u8], device: &Device) -> Vec<f32> {
+        let (l, c) = (self.config.layers, self.config.size);
+        let mut table = self.c_att.lock().expect("no panic holds the table");
+        let mut missing: Vec<u8> = Vec::new();
+        for tuple in classes.chunks_exact(l) {
+            if !table.contains_key(tuple) && !missing.chunks_exact(l).any(|m| m == tuple) {
+                missing.extend_from_slice(tuple);
+            }
+        }
+        if !missing.is_empty() {
+            let rows = missing.len() / l;
+            let one_hot = crate::hcmarl::one_hot(&missing, self.config.classes, device);
+            let values = to_vec(self.attention.forward(one_hot, rows));
+            for (tuple, value) in missing.chunks_exact(l).zip(values.chunks_exact(c)) {
+                table.insert(tuple.to_vec(), value.to_vec());
+            }
+        }
+        let mut out = Vec::with_capacity(classes.len() / l * c);
+        for tuple in classes.chunks_exact(l) {
+            out.extend_from_slice(&table[tuple]);
+        }
+        out
+    }
 }
 
 /// What the team did at one step.
@@ -167,20 +213,22 @@ impl ActingNets {
             Some(c) => {
                 let classes =
                     crate::hcmarl::classes(&c.config, c.obs_dim, &c.students, histories, rows);
-                let c_att = c
-                    .attention
-                    .forward_classes(&classes, c.config.classes, &device);
-                (Some(c_att), classes, c.config.size)
+                (c.c_att(&classes, &device), classes, c.config.size)
             }
-            None => (None, Vec::new(), 0),
+            None => (Vec::new(), Vec::new(), 0),
         };
-        let input = |obs_rows: Tensor<2>, c: Option<Tensor<2>>| match c {
-            Some(c) => Tensor::cat(vec![obs_rows, c], 1),
-            None => obs_rows,
-        };
-        let obs_t = matrix(obs, rows, od, &device);
         let means = if self.actors.len() == 1 {
-            to_vec(self.actors[0].act(input(obs_t, c_att.clone())))
+            let input = if c_att.is_empty() {
+                matrix(obs, rows, od, &device)
+            } else {
+                let mut input = Vec::with_capacity(rows * (od + cd));
+                for (o, c) in obs.chunks_exact(od).zip(c_att.chunks_exact(cd)) {
+                    input.extend_from_slice(o);
+                    input.extend_from_slice(c);
+                }
+                matrix(&input, rows, od + cd, &device)
+            };
+            to_vec(self.actors[0].act(input))
         } else {
             // HAPPO: actor i acts for the robots of index i (i mod the actor count, as the
             // policy server assigns them, when the team is larger than the trained one).
@@ -206,7 +254,7 @@ impl ActingNets {
         };
         Acted {
             means,
-            consensus: c_att.map(to_vec).unwrap_or_default(),
+            consensus: c_att,
             classes,
         }
         .checked(rows, cd)
@@ -402,11 +450,13 @@ impl Trainer {
         ActingNets {
             actors: self.actors.iter().map(|a| a.valid()).collect(),
             critic: self.critic().valid(),
-            consensus: self.consensus.as_ref().map(|c| ActingConsensus {
-                config: c.config.clone(),
-                obs_dim: c.obs_dim,
-                students: c.students().valid(),
-                attention: c.attention().valid(),
+            consensus: self.consensus.as_ref().map(|c| {
+                ActingConsensus::new(
+                    c.config.clone(),
+                    c.obs_dim,
+                    c.students().valid(),
+                    c.attention().valid(),
+                )
             }),
         }
     }

@@ -67,6 +67,11 @@ impl RobotAdapter for Threaded {
 
 #[test]
 fn forty_robots_share_a_session_and_one_robots_fault_stops_it_alone() {
+    // The injected panic's report resolves a backtrace when RUST_BACKTRACE is set; the first
+    // resolution loads the test binary's debug info (seconds on a loaded machine) while the
+    // panicking worker's other robots wait. Resolve one now, so the fault costs them at most
+    // the one tick the report itself takes.
+    let _ = std::backtrace::Backtrace::force_capture().to_string();
     let tokio = tokio::runtime::Runtime::new().unwrap();
     let hub_endpoint = format!("tcp/127.0.0.1:{}", free_loopback_port().unwrap());
     let peer = || {

@@ -235,7 +235,6 @@ pub struct ConsensusConfig {
     /// The attention's output projection starts at zero, so `c_att` starts at 0 for every
     /// class tuple and the actor and critic begin as the constant-consensus network; the
     /// consensus enters only as the PPO loss finds it useful. Off: an orthogonal start.
-    #[serde(default)]
     pub zero_output: bool,
 }
 

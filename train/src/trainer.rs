@@ -144,7 +144,8 @@ pub struct ActingConsensus {
     pub config: crate::config::ConsensusConfig,
     pub obs_dim: usize,
     pub students: crate::hcmarl::Students,
-    pub attention: crate::hcmarl::Attention,
+    /// Private: [`ActingConsensus::c_att`] keeps its results, so it must never change.
+    attention: crate::hcmarl::Attention,
     /// `c_att` of each class tuple met so far: the acting attention never changes, and a
     /// rollout meets at most K^L tuples, so after its first steps no attention runs.
     c_att: std::sync::Mutex<std::collections::HashMap<Vec<u8>, Vec<f32>>>,

@@ -902,62 +902,110 @@ seeds = [1, 2]
 }
 
 /// Two policy servers with failover serve a real-time swarm (simulator node, three robots'
-/// runtimes in one process, every part a process of its own); the serving one is killed
-/// with SIGKILL mid-episode: the standby takes over, no robot stops for a tick, the episode
-/// completes without a collision, and the killed server, started again, stands by.
+/// runtimes, every part a process of its own); the serving one is killed with SIGKILL
+/// mid-episode: the standby takes over, no robot stops for a tick, the episode completes
+/// without a collision, and the killed server, started again, stands by.
 #[test]
 fn a_killed_policy_server_fails_over_and_no_robot_stops() {
+    kill_the_serving_policy_server(None);
+}
+
+/// The same under the swarm's lockdown (mutual TLS, the ACL of `hcswarm zenoh-pki`, each
+/// process its own certificate): the ACL lets the servers' failover tokens through.
+#[test]
+fn a_killed_policy_server_fails_over_under_the_swarms_acl() {
+    let pki = tempfile::tempdir().unwrap();
+    let dir = pki.path().to_str().unwrap();
+    let out = hcswarm(&["zenoh-pki", "--out", dir, "--swarm", "fo", "--agents", "3"]);
+    assert!(out.status.success(), "{}", stderr(&out));
+    kill_the_serving_policy_server(Some(pki.path()));
+}
+
+fn kill_the_serving_policy_server(pki: Option<&std::path::Path>) {
     let port = std::net::TcpListener::bind("127.0.0.1:0")
         .unwrap()
         .local_addr()
         .unwrap()
         .port();
-    let hub = format!("tcp/127.0.0.1:{port}");
+    let scheme = if pki.is_some() { "tls" } else { "tcp" };
+    let hub = format!("{scheme}/127.0.0.1:{port}");
+    let any_port = format!("{scheme}/127.0.0.1:0");
     let bundle = concat!(
         env!("CARGO_MANIFEST_DIR"),
         "/../models/mappo-navigation-3/3"
     );
     let (repo_a, repo_b) = (tempfile::tempdir().unwrap(), tempfile::tempdir().unwrap());
-    let common = [
-        "--swarm",
-        "fo",
-        "--log",
-        "warn,hcswarm=info,hcswarm_policy_server=info",
-    ];
-    let peer = ["--listen", "tcp/127.0.0.1:0", "--connect", hub.as_str()];
-    let node_args: Vec<&str> = ["sim-node", "--real-time", "--seed", "1", "--listen", &hub]
-        .into_iter()
-        .chain(common)
-        .collect();
-    let node = Proc::hcswarm(&node_args);
-    let server = |name: &str, repo: &tempfile::TempDir| {
-        let repo = repo.path().to_str().unwrap().to_owned();
-        let args: Vec<String> = ["policy-server", "--bundle", bundle, "--token", "t"]
+    // Every process's common flags, its identity's under the lockdown.
+    let common = |identity: &str| -> Vec<String> {
+        let mut args: Vec<String> = [
+            "--swarm",
+            "fo",
+            "--log",
+            "warn,hcswarm=info,hcswarm_policy_server=info",
+        ]
+        .map(String::from)
+        .into();
+        if let Some(pki) = pki {
+            let dir = pki.to_str().unwrap().to_owned();
+            let acl = pki.join("acl.json5").to_str().unwrap().to_owned();
+            args.extend([
+                "--zenoh-tls-dir".into(),
+                dir,
+                "--zenoh-identity".into(),
+                identity.into(),
+                "--zenoh-acl".into(),
+                acl,
+            ]);
+        }
+        args
+    };
+    let spawn =
+        |args: Vec<String>| Proc::hcswarm(&args.iter().map(String::as_str).collect::<Vec<_>>());
+    let peer = ["--listen", any_port.as_str(), "--connect", hub.as_str()].map(String::from);
+    let node = spawn(
+        ["sim-node", "--real-time", "--seed", "1", "--listen", &hub]
+            .map(String::from)
             .into_iter()
-            .chain([
-                "--admin",
-                "127.0.0.1:0",
-                "--repository",
-                &repo,
-                "--failover",
-                name,
-            ])
-            .chain(common)
-            .chain(peer)
-            .map(str::to_owned)
-            .collect();
-        Proc::hcswarm(&args.iter().map(String::as_str).collect::<Vec<_>>())
+            .chain(common("sim-node"))
+            .collect(),
+    );
+    let server = |name: &str, repo: &tempfile::TempDir| {
+        let repo = repo.path().to_str().unwrap();
+        spawn(
+            ["policy-server", "--bundle", bundle, "--token", "t"]
+                .into_iter()
+                .chain(["--admin", "127.0.0.1:0", "--repository", repo])
+                .chain(["--failover", name])
+                .map(String::from)
+                .chain(common("policy-server"))
+                .chain(peer.clone())
+                .collect(),
+        )
     };
     let mut primary = server("a", &repo_a);
     primary.wait_for("serving mappo-navigation-3/3", 60);
     let mut standby = server("b", &repo_b);
     standby.wait_for("standing by with mappo-navigation-3/3", 60);
-    let runtime_args: Vec<&str> = ["runtime", "--robots", "robot-0..2"]
-        .into_iter()
-        .chain(common)
-        .chain(peer)
+    // One process for the three robots; under the lockdown one per robot, each with its own
+    // certificate (the ACL names the robot a session may publish for).
+    let robot_sets: Vec<&str> = if pki.is_some() {
+        vec!["robot-0", "robot-1", "robot-2"]
+    } else {
+        vec!["robot-0..2"]
+    };
+    let runtimes: Vec<Proc> = robot_sets
+        .iter()
+        .map(|robots| {
+            spawn(
+                ["runtime", "--robots", robots, "--agents", "3"]
+                    .map(String::from)
+                    .into_iter()
+                    .chain(common(robots))
+                    .chain(peer.clone())
+                    .collect(),
+            )
+        })
         .collect();
-    let runtimes = Proc::hcswarm(&runtime_args);
     // Mid-episode: the node has run for 5 s of its episode (the task takes about 30 s).
     std::thread::sleep(std::time::Duration::from_secs(5));
     assert!(primary.signal("-KILL"));
@@ -965,8 +1013,11 @@ fn a_killed_policy_server_fails_over_and_no_robot_stops() {
     let mut restarted = server("a", &repo_a);
     restarted.wait_for("standing by with", 60);
     let node_out = node.finish(120);
-    assert!(runtimes.signal("-INT"));
-    let runtime_out = runtimes.finish(30);
+    let mut runtime_out = Vec::new();
+    for runtime in runtimes {
+        assert!(runtime.signal("-INT"));
+        runtime_out.extend(runtime.finish(30));
+    }
     assert!(restarted.signal("-INT"));
     assert!(standby.signal("-INT"));
     let standby_out = standby.finish(30);

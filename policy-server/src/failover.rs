@@ -35,6 +35,17 @@ fn decide(me: &str, alive: &BTreeSet<String>, shared: &ServiceShared, inbox: &In
     }
 }
 
+/// The member a token names, `<start>-<name>` under `root`: 20 digits, `-`, a key chunk.
+/// Anything else (a wildcard, another layout) is no server's token and is ignored.
+fn member_of<'k>(key: &'k str, root: &str) -> Option<&'k str> {
+    let member = key.strip_prefix(root)?.strip_prefix('/')?;
+    let (start, name) = member.split_at_checked(20)?;
+    let name = name.strip_prefix('-')?;
+    (start.bytes().all(|b| b.is_ascii_digit())
+        && hcswarm_core::check_chunk("failover name", name).is_ok())
+    .then_some(member)
+}
+
 /// This server's token and its view of the others'; dropped with the server.
 pub(crate) struct Membership {
     _token: zenoh::liveliness::LivelinessToken,
@@ -60,10 +71,19 @@ pub(crate) async fn join(
         .declare_subscriber(format!("{root}/*"))
         .history(true)
         .callback({
-            let (me, shared, alive, settled) =
-                (me.clone(), shared.clone(), alive.clone(), settled.clone());
+            let (me, shared, alive, settled, root) = (
+                me.clone(),
+                shared.clone(),
+                alive.clone(),
+                settled.clone(),
+                root.clone(),
+            );
             move |sample| {
-                let Some(member) = sample.key_expr().as_str().rsplit('/').next() else {
+                let Some(member) = member_of(sample.key_expr().as_str(), &root) else {
+                    tracing::warn!(
+                        "policy server {me}: ignoring the liveliness token {}, not a server's",
+                        sample.key_expr()
+                    );
                     return;
                 };
                 let mut alive = alive.lock().unwrap_or_else(|e| e.into_inner());
@@ -101,4 +121,29 @@ pub(crate) async fn join(
         _token: token,
         _members: members,
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::member_of;
+
+    #[test]
+    fn only_a_servers_token_names_a_member() {
+        let root = "hcswarm/lab/policy-server";
+        let ok = "hcswarm/lab/policy-server/00000000000000000042-b";
+        assert_eq!(member_of(ok, root), Some("00000000000000000042-b"));
+        for bad in [
+            "hcswarm/lab/policy-server/*",
+            "hcswarm/lab/policy-server/**",
+            "hcswarm/lab/**",
+            "hcswarm/lab/policy-server/0000000000000000004-b",
+            "hcswarm/lab/policy-server/0000000000000000004x-b",
+            "hcswarm/lab/policy-server/00000000000000000042-",
+            "hcswarm/lab/policy-server/00000000000000000042-*",
+            "hcswarm/lab/policy-server/00000000000000000042-b/c",
+            "hcswarm/other/policy-server/00000000000000000042-b",
+        ] {
+            assert_eq!(member_of(bad, root), None, "{bad}");
+        }
+    }
 }

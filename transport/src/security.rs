@@ -200,11 +200,15 @@ impl ZenohSecurity {
     }
 }
 
+/// The ACL rule that lets the policy servers' failover tokens through.
+const FAILOVER_TOKENS: &str = "policy-servers-tokens";
+
 /// The access-control list of swarm `swarm` with robots `robots`, as Zenoh's
 /// `access_control` object (JSON, which JSON5 reads). Everything not allowed is denied.
 ///
-/// Every identity below may declare subscriptions and liveliness on `hcswarm/<swarm>/**`
-/// and send anything there; what a session accepts from each peer (ingress puts) is:
+/// Every identity below may declare subscriptions and liveliness subscriptions on
+/// `hcswarm/<swarm>/**` and send anything there; what a session accepts from each peer
+/// (ingress puts) is:
 ///
 /// | identity | may publish |
 /// |---|---|
@@ -214,6 +218,10 @@ impl ZenohSecurity {
 /// | [`CAPTURE_BRIDGE`] | `mocap/*/pose` |
 /// | [`ROUTER`] | everything of the swarm (it relays what its own copy of this list let in) |
 /// | [`OBSERVER`] | nothing |
+///
+/// Liveliness tokens are the policy servers' failover (`policy-server/<start>-<name>`): only
+/// [`POLICY_SERVER`] and [`ROUTER`] may declare them, to and from each other, so no other
+/// member can pose as an earlier server and make every real one stand by.
 pub fn swarm_access_control(
     swarm: &str,
     robots: &[String],
@@ -227,7 +235,7 @@ pub fn swarm_access_control(
     let mut rules = vec![
         json!({
             "id": "members-listen",
-            "messages": ["declare_subscriber", "liveliness_token", "declare_liveliness_subscriber", "liveliness_query"],
+            "messages": ["declare_subscriber", "declare_liveliness_subscriber", "liveliness_query"],
             "flows": ["ingress", "egress"],
             "permission": "allow",
             "key_exprs": [format!("{root}/**")],
@@ -240,10 +248,20 @@ pub fn swarm_access_control(
             "key_exprs": [format!("{root}/**")],
         }),
     ];
+    rules.push(json!({
+        "id": FAILOVER_TOKENS,
+        "messages": ["liveliness_token"],
+        "flows": ["ingress", "egress"],
+        "permission": "allow",
+        "key_exprs": [format!("{root}/policy-server/*")],
+    }));
     let mut policies = Vec::new();
     let mut member = |id: &str, puts: Vec<String>, subjects: &mut Vec<serde_json::Value>| {
         subjects.push(json!({ "id": id, "cert_common_names": [id] }));
         let mut own = vec!["members-listen".to_owned(), "members-send".to_owned()];
+        if id == POLICY_SERVER || id == ROUTER {
+            own.push(FAILOVER_TOKENS.to_owned());
+        }
         if !puts.is_empty() {
             let rule = format!("{id}-publishes");
             rules.push(json!({

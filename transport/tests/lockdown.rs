@@ -1,7 +1,8 @@
 //! A locked-down swarm on loopback: real Zenoh sessions over mutual TLS with the swarm's
 //! access-control list. Peers without a certificate of the swarm's authority get nothing and
 //! deliver nothing; a robot cannot publish another robot's observations, actions or poses;
-//! a message over the size cap is dropped; a wrong password keeps a peer out.
+//! a message over the size cap is dropped; a wrong password keeps a peer out; only a policy
+//! server's failover token reaches the other policy servers.
 
 use hcswarm_transport::pki::write_swarm_pki;
 use hcswarm_transport::security::{
@@ -138,6 +139,48 @@ fn collect_until(
     std::thread::sleep(Duration::from_millis(200));
     got.extend(heard.try_iter());
     got
+}
+
+/// Follows the swarm's failover tokens (with history) and sends each one's key.
+fn follow_tokens(session: &zenoh::Session) -> (Heard, zenoh::pubsub::Subscriber<()>) {
+    let (tx, rx) = channel();
+    let sub = session
+        .liveliness()
+        .declare_subscriber(key("policy-server/*"))
+        .history(true)
+        .callback(move |s| {
+            let _ = tx.send((s.key_expr().to_string(), format!("{:?}", s.kind()).into()));
+        })
+        .wait()
+        .unwrap();
+    (rx, sub)
+}
+
+/// A forged failover token from `impostor` (an earlier start than any server's, and a
+/// wildcard), then a real one from `server`; what `heard` gets of them.
+fn forged_then_real_token(
+    impostor: &zenoh::Session,
+    server: &zenoh::Session,
+    heard: &Heard,
+) -> Vec<String> {
+    let forged = [
+        impostor
+            .liveliness()
+            .declare_token(key("policy-server/00000000000000000000-evil"))
+            .wait()
+            .unwrap(),
+        impostor
+            .liveliness()
+            .declare_token(key("policy-server/*"))
+            .wait()
+            .unwrap(),
+    ];
+    std::thread::sleep(Duration::from_millis(300));
+    let real_key = key("policy-server/00000000000000000001-b");
+    let real = server.liveliness().declare_token(&real_key).wait().unwrap();
+    let got = collect_until(heard, |got| got.iter().any(|(k, _)| *k == real_key));
+    drop((forged, real));
+    payloads(&got)
 }
 
 fn payloads(got: &[(String, Vec<u8>)]) -> Vec<String> {
@@ -445,7 +488,54 @@ fn the_locked_down_router_relays_only_what_the_acl_allows() {
     put(&server, "robot/robot-0/action", b"real");
     let got = collect_until(&heard, |got| got.iter().any(|(_, p)| p == b"real"));
     assert_eq!(payloads(&got), [key("robot/robot-0/action=real")]);
+    // Failover across the router: a second server hears the first one's token only.
+    let standby = client(POLICY_SERVER);
+    wait_routers(&standby, "standby");
+    let (tokens, _t) = follow_tokens(&standby);
+    std::thread::sleep(Duration::from_millis(500));
+    assert_eq!(
+        forged_then_real_token(&robot1, &server, &tokens),
+        [key("policy-server/00000000000000000001-b=Put")],
+        "the router relayed the server's token and none of robot-1's"
+    );
+    standby.close().wait().unwrap();
     for s in [robot0, robot1, server, router] {
+        s.close().wait().unwrap();
+    }
+}
+
+#[test]
+fn only_a_policy_server_may_declare_a_failover_token() {
+    let _turn = ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
+    let pki = Pki::new(&["robot-0", "robot-1", POLICY_SERVER]);
+    let hub = tls_port();
+    let server_a = open_session(&endpoints(
+        std::slice::from_ref(&hub),
+        &[],
+        pki.security(POLICY_SERVER),
+    ))
+    .unwrap();
+    let peer = |id: &str| {
+        open_session(&endpoints(
+            &["tls/127.0.0.1:0".into()],
+            std::slice::from_ref(&hub),
+            pki.security(id),
+        ))
+        .unwrap()
+    };
+    let server_b = peer(POLICY_SERVER);
+    let robot1 = peer("robot-1");
+    for (s, what) in [(&server_a, "server a"), (&server_b, "server b")] {
+        wait_peers(s, 2, what);
+    }
+    let (heard, _s) = follow_tokens(&server_a);
+    std::thread::sleep(Duration::from_millis(300));
+    assert_eq!(
+        forged_then_real_token(&robot1, &server_b, &heard),
+        [key("policy-server/00000000000000000001-b=Put")],
+        "server a heard the other server's token, none of robot-1's"
+    );
+    for s in [robot1, server_b, server_a] {
         s.close().wait().unwrap();
     }
 }

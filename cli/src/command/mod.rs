@@ -70,8 +70,9 @@ pub struct ZenohArgs {
     /// Zenoh endpoints to listen on.
     #[arg(long)]
     pub listen: Vec<String>,
-    /// Zenoh endpoints to connect to.
-    #[arg(long, default_value = "tcp/127.0.0.1:7447")]
+    /// Zenoh endpoints to connect to [default: tcp/127.0.0.1:7447, or tls/127.0.0.1:7447
+    /// with a TLS identity].
+    #[arg(long)]
     pub connect: Vec<String>,
     /// Zenoh's low-latency transport (every process of the swarm must use it too). Opt-in:
     /// Zenoh 1.10 can deadlock on it while peers connect; run it with
@@ -103,11 +104,18 @@ impl From<ZenohMode> for hcswarm_transport::SessionMode {
 }
 
 impl ZenohArgs {
+    /// The Zenoh settings, with the default endpoint to connect to (the policy server's).
     pub fn endpoints(&self) -> ZenohEndpoints {
-        let mut zenoh = ZenohEndpoints::new(&self.listen, &self.connect);
+        let security = self.security.security();
+        let mut connect = self.connect.clone();
+        if connect.is_empty() {
+            let scheme = if security.tls.is_some() { "tls" } else { "tcp" };
+            connect.push(format!("{scheme}/127.0.0.1:7447"));
+        }
+        let mut zenoh = ZenohEndpoints::new(&self.listen, &connect);
         zenoh.low_latency = self.low_latency;
         zenoh.mode = self.zenoh_mode.into();
-        zenoh.security = self.security.security();
+        zenoh.security = security;
         zenoh
     }
 }

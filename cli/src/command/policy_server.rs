@@ -74,12 +74,6 @@ impl PolicyServerArgs {
 
 pub fn run(args: PolicyServerArgs) -> Result<()> {
     let zenoh = args.endpoints();
-    if args.failover.is_some() && zenoh.security.access_control.is_some() {
-        anyhow::bail!(
-            "--failover under the swarm's ACL is not supported yet: the ACL has no rule for the \
-             policy servers' liveliness tokens (docs/policy-server.md, Failover)"
-        );
-    }
     let mut config = ServerConfig::new(&args.swarm, args.repository, &args.token);
     config.initial_bundle = args.bundle;
     config.admin_addr = args.admin;

@@ -3,7 +3,9 @@
 //! `HCSWARM_BENCH_UPDATES` timed updates per setting (default 5), `HCSWARM_BENCH_TASKS` tasks
 //! (default rendezvous,navigation), `HCSWARM_BENCH_AGENTS` team sizes (default 3,5,10),
 //! `HCSWARM_BENCH_ALGOS` algorithms (default mappo,happo,hcmarl), `HCSWARM_BENCH_THREADS`
-//! gradient threads (default 1,2), `HCSWARM_BENCH_SAFETY` filter in the loop (default off,on).
+//! gradient threads (default 1,2), `HCSWARM_BENCH_SAFETY` filter in the loop (default off,on),
+//! `HCSWARM_BENCH_CONSENSUS` HC-MARL's `[consensus]` settings other than the defaults, as TOML
+//! lines separated by `;` (e.g. `hidden = 32; minibatches = 8`).
 
 use burn::tensor::Device;
 use hcswarm_core::Task;
@@ -27,6 +29,12 @@ fn main() {
         .ok()
         .and_then(|v| v.parse().ok())
         .unwrap_or(5);
+    let consensus: hcswarm_train::config::ConsensusConfig = toml::from_str(
+        &std::env::var("HCSWARM_BENCH_CONSENSUS")
+            .unwrap_or_default()
+            .replace(';', "\n"),
+    )
+    .expect("HCSWARM_BENCH_CONSENSUS: [consensus] settings as TOML lines separated by ;");
     println!(
         "| algorithm | task | N | threads | filter in the loop | agent-steps/s | env-steps/s | rollout share | update (s) | rollout (s) | builders (s) |"
     );
@@ -48,6 +56,7 @@ fn main() {
                             threads,
                             steps: u64::MAX / 2,
                             safety_in_loop,
+                            consensus: consensus.clone(),
                             ..TrainConfig::default()
                         };
                         let mut trainer = Trainer::new(config, Device::flex().autodiff()).unwrap();

@@ -228,6 +228,9 @@ pub struct ConsensusConfig {
     pub epochs: usize,
     /// Minibatches (student steps) per pass; the teacher's EMA schedule counts these steps.
     pub minibatches: usize,
+    /// Share of each rollout's environment steps a DINO pass trains on, drawn at random
+    /// anew each pass (1: all of them); less makes the builders' pass cheaper in proportion.
+    pub sample_fraction: f64,
     /// Control: the students stay at their seeded random start and no DINO step runs, so a
     /// layer's class is a fixed hash of the robot's history (the network is unchanged).
     /// With `classes = 1`, the other control, the consensus is a constant.
@@ -254,6 +257,7 @@ impl Default for ConsensusConfig {
             lr: 5e-4,
             epochs: 1,
             minibatches: 16,
+            sample_fraction: 1.0,
             frozen_students: false,
             zero_output: false,
         }
@@ -557,6 +561,12 @@ impl ConsensusConfig {
         if !(self.lr.is_finite() && self.lr > 0.0 && self.lr < 1.0) {
             return bad(format!("consensus.lr must be in (0, 1), got {}", self.lr));
         }
+        if !(self.sample_fraction > 0.0 && self.sample_fraction <= 1.0) {
+            return bad(format!(
+                "consensus.sample_fraction must be in (0, 1], got {}",
+                self.sample_fraction
+            ));
+        }
         Ok(())
     }
 }
@@ -613,6 +623,13 @@ mod tests {
         assert!(error(&format!("{hcmarl}classes = 0")).contains("consensus.classes"));
         assert!(error(&format!("{hcmarl}teacher_momentum = 1.5")).contains("teacher_momentum"));
         assert!(error(&format!("{hcmarl}tau = 1.0")).contains("tau"));
+        for fraction in ["0.0", "1.5", "nan"] {
+            let e = error(&format!("{hcmarl}sample_fraction = {fraction}"));
+            assert!(
+                e.contains("consensus.sample_fraction must be in (0, 1]"),
+                "{e}"
+            );
+        }
         assert!(error("agents = \"three\"").contains("agents"));
         let pp = "task = \"predator-prey\"\n[curriculum]\n";
         assert!(error(&format!("{pp}prey_speed_start = -0.5")).contains("prey_speed_start"));

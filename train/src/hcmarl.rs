@@ -301,8 +301,9 @@ impl Consensus {
     }
 
     /// DINO passes over a rollout's stored histories (its `S` environment steps of `N` robots):
-    /// `consensus.epochs` passes of `consensus.minibatches` student steps, each minibatch's
-    /// gradient on `shards` threads. The teacher momentum follows its cosine schedule over
+    /// `consensus.epochs` passes of `consensus.minibatches` student steps over a random
+    /// `consensus.sample_fraction` of the stored steps, each minibatch's gradient on `shards`
+    /// threads. The teacher momentum follows its cosine schedule over
     /// the run's student steps: from `progress` (this update's start, in [0, 1]) to
     /// `progress_end` (the next update's) across this update's steps. Frozen students
     /// (a control) take no step.
@@ -323,7 +324,9 @@ impl Consensus {
             };
         }
         let (histories, samples, agents) = (&rollout.histories, rollout.len(), rollout.agents);
-        let minibatches = c.minibatches.clamp(1, samples.max(1));
+        // The pass's share of the rollout (all of it by default), drawn anew each pass.
+        let used = ((samples as f64 * c.sample_fraction).ceil() as usize).clamp(1, samples.max(1));
+        let minibatches = c.minibatches.clamp(1, used);
         let steps = (c.epochs * minibatches).max(1);
         let mut step = 0usize;
         let mut momentum = teacher_momentum(c.teacher_momentum, progress);
@@ -333,7 +336,8 @@ impl Consensus {
         let (mut loss_sum, mut batches) = (0.0, 0usize);
         for _ in 0..c.epochs {
             order.shuffle(rng);
-            for chunk in order.chunks(samples.div_ceil(minibatches.max(1))) {
+            let drawn = &order[..used.min(order.len())];
+            for chunk in drawn.chunks(used.div_ceil(minibatches)) {
                 let students = self.students.take().expect("students present");
                 // The teachers as they are for this step (they move after it), built once.
                 let teachers: Vec<MlpNet> = self
@@ -786,6 +790,27 @@ mod tests {
         );
         // The last of four steps moves the teacher with the momentum 3/4 of the way on.
         let want = teacher_momentum(config.teacher_momentum, 0.2 + 0.4 * 0.75);
+        assert!(
+            (figures.teacher_momentum - f64::from(want)).abs() < 1e-6,
+            "{figures:?}"
+        );
+        assert!(figures.loss.is_finite());
+
+        // A quarter of the 8 stored steps is 2: at most 2 minibatches, so 2 student steps.
+        let quarter = ConsensusConfig {
+            sample_fraction: 0.25,
+            ..config
+        };
+        let mut consensus = Consensus::new(&quarter, 5, &mut crate::nets::init_rng(1), &device);
+        let figures = consensus.train_builders(
+            &rollout,
+            0.2,
+            0.6,
+            1,
+            &mut crate::nets::init_rng(2),
+            &device,
+        );
+        let want = teacher_momentum(quarter.teacher_momentum, 0.2 + 0.4 * 0.5);
         assert!(
             (figures.teacher_momentum - f64::from(want)).abs() < 1e-6,
             "{figures:?}"

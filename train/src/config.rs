@@ -237,7 +237,8 @@ pub struct ConsensusConfig {
     pub frozen_students: bool,
     /// The attention's output projection starts at zero, so `c_att` starts at 0 for every
     /// class tuple and the actor and critic begin as the constant-consensus network; the
-    /// consensus enters only as the PPO loss finds it useful. Off: an orthogonal start.
+    /// consensus enters only as the PPO loss finds it useful. On by default (chosen on the
+    /// probe seeds, docs/training.md); off: an orthogonal start.
     pub zero_output: bool,
 }
 
@@ -259,7 +260,7 @@ impl Default for ConsensusConfig {
             minibatches: 16,
             sample_fraction: 1.0,
             frozen_students: false,
-            zero_output: false,
+            zero_output: true,
         }
     }
 }

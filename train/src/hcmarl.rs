@@ -728,9 +728,10 @@ mod tests {
     #[test]
     fn a_zero_output_projection_starts_every_consensus_at_zero_and_changes_nothing_else() {
         let device = Device::flex().autodiff();
-        let orthogonal = ConsensusConfig::default();
-        let zero = ConsensusConfig {
-            zero_output: true,
+        let zero = ConsensusConfig::default();
+        assert!(zero.zero_output, "the zero start is the default");
+        let orthogonal = ConsensusConfig {
+            zero_output: false,
             ..ConsensusConfig::default()
         };
         let a = Consensus::new(&orthogonal, 5, &mut crate::nets::init_rng(3), &device);

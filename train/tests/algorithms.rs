@@ -192,7 +192,11 @@ fn hcmarl_parity(config: TrainConfig) -> (std::collections::BTreeSet<u8>, Vec<Ve
 
 #[test]
 fn hcmarl_bundle_reproduces_the_trainer_in_tract_across_episode_starts() {
-    let (classes, _) = hcmarl_parity(small(Algorithm::Hcmarl, 8 * 16 * 3));
+    // The orthogonal start, so `c_att` is of order one and the 1e-5 comparison bites (the
+    // default zero start leaves it near 0 after a few updates); the export is the same.
+    let mut config = small(Algorithm::Hcmarl, 8 * 16 * 3);
+    config.consensus.zero_output = false;
+    let (classes, _) = hcmarl_parity(config);
     assert!(
         classes.len() > 1,
         "the comparison should see more than one class"

@@ -779,44 +779,31 @@ mod tests {
             ..ConsensusConfig::default()
         };
         let device = Device::flex().autodiff();
-        let mut consensus = Consensus::new(&config, 5, &mut crate::nets::init_rng(1), &device);
         let rollout = builder_rollout(&config);
-        let figures = consensus.train_builders(
-            &rollout,
-            0.2,
-            0.6,
-            1,
-            &mut crate::nets::init_rng(2),
-            &device,
-        );
-        // The last of four steps moves the teacher with the momentum 3/4 of the way on.
-        let want = teacher_momentum(config.teacher_momentum, 0.2 + 0.4 * 0.75);
-        assert!(
-            (figures.teacher_momentum - f64::from(want)).abs() < 1e-6,
-            "{figures:?}"
-        );
-        assert!(figures.loss.is_finite());
-
-        // A quarter of the 8 stored steps is 2: at most 2 minibatches, so 2 student steps.
+        // (settings, how far on the last step's momentum is): the last of four steps is 3/4 of
+        // the way on; a quarter of the 8 stored steps is 2, so at most 2 minibatches, the last
+        // 1/2 of the way on.
         let quarter = ConsensusConfig {
             sample_fraction: 0.25,
-            ..config
+            ..config.clone()
         };
-        let mut consensus = Consensus::new(&quarter, 5, &mut crate::nets::init_rng(1), &device);
-        let figures = consensus.train_builders(
-            &rollout,
-            0.2,
-            0.6,
-            1,
-            &mut crate::nets::init_rng(2),
-            &device,
-        );
-        let want = teacher_momentum(quarter.teacher_momentum, 0.2 + 0.4 * 0.5);
-        assert!(
-            (figures.teacher_momentum - f64::from(want)).abs() < 1e-6,
-            "{figures:?}"
-        );
-        assert!(figures.loss.is_finite());
+        for (config, last) in [(config, 0.75), (quarter, 0.5)] {
+            let mut consensus = Consensus::new(&config, 5, &mut crate::nets::init_rng(1), &device);
+            let figures = consensus.train_builders(
+                &rollout,
+                0.2,
+                0.6,
+                1,
+                &mut crate::nets::init_rng(2),
+                &device,
+            );
+            let want = teacher_momentum(config.teacher_momentum, 0.2 + 0.4 * last);
+            assert!(
+                (figures.teacher_momentum - f64::from(want)).abs() < 1e-6,
+                "{figures:?}"
+            );
+            assert!(figures.loss.is_finite());
+        }
     }
 
     #[test]

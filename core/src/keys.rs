@@ -116,6 +116,12 @@ impl SwarmKeys {
         Ok(format!("{KEY_ROOT}/{}/mocap/{body_id}/pose", self.swarm))
     }
 
+    /// `hcswarm/<swarm>/policy-server`: the policy servers' failover tokens live one chunk
+    /// below it.
+    pub fn policy_servers(&self) -> String {
+        format!("{KEY_ROOT}/{}/policy-server", self.swarm)
+    }
+
     /// `hcswarm/<swarm>/mocap/*/pose`: every tracked body's pose.
     pub fn all_mocap_poses(&self) -> String {
         format!("{KEY_ROOT}/{}/mocap/*/pose", self.swarm)

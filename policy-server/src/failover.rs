@@ -61,7 +61,7 @@ pub(crate) async fn join(
     inbox: Arc<Inbox>,
 ) -> zenoh::Result<Membership> {
     hcswarm_core::check_chunk("failover name", name).map_err(|e| e.to_string())?;
-    let root = format!("hcswarm/{}/policy-server", keys.swarm());
+    let root = keys.policy_servers();
     let me = format!("{:020}-{name}", hcswarm_transport::now_ns());
     let alive = Arc::new(Mutex::new(BTreeSet::from([me.clone()])));
     // Until the links to the other servers are up, nobody is known: decide after SETTLE.

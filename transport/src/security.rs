@@ -247,14 +247,14 @@ pub fn swarm_access_control(
             "permission": "allow",
             "key_exprs": [format!("{root}/**")],
         }),
+        json!({
+            "id": FAILOVER_TOKENS,
+            "messages": ["liveliness_token"],
+            "flows": ["ingress", "egress"],
+            "permission": "allow",
+            "key_exprs": [format!("{}/*", keys.policy_servers())],
+        }),
     ];
-    rules.push(json!({
-        "id": FAILOVER_TOKENS,
-        "messages": ["liveliness_token"],
-        "flows": ["ingress", "egress"],
-        "permission": "allow",
-        "key_exprs": [format!("{root}/policy-server/*")],
-    }));
     let mut policies = Vec::new();
     let mut member = |id: &str, puts: Vec<String>, subjects: &mut Vec<serde_json::Value>| {
         subjects.push(json!({ "id": id, "cert_common_names": [id] }));

@@ -57,6 +57,21 @@ impl Pki {
             ..ZenohSecurity::default()
         }
     }
+
+    /// A session of `identity` listening on `hub`, where the others meet.
+    fn hub(&self, identity: &str, hub: &str) -> zenoh::Session {
+        open_session(&endpoints(&[hub.to_owned()], &[], self.security(identity))).unwrap()
+    }
+
+    /// A session of `identity` listening on a port of its own and connecting to `hub`.
+    fn peer(&self, identity: &str, hub: &str) -> zenoh::Session {
+        open_session(&endpoints(
+            &["tls/127.0.0.1:0".into()],
+            &[hub.to_owned()],
+            self.security(identity),
+        ))
+        .unwrap()
+    }
 }
 
 fn endpoints(listen: &[String], connect: &[String], security: ZenohSecurity) -> ZenohEndpoints {
@@ -194,20 +209,8 @@ fn a_robot_cannot_publish_what_another_robot_or_a_service_publishes() {
     let _turn = ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
     let pki = Pki::new(&["robot-0", "robot-1", POLICY_SERVER, CAPTURE_BRIDGE]);
     let hub = tls_port();
-    let peer = |id: &str| {
-        open_session(&endpoints(
-            &["tls/127.0.0.1:0".into()],
-            std::slice::from_ref(&hub),
-            pki.security(id),
-        ))
-        .unwrap()
-    };
-    let server = open_session(&endpoints(
-        std::slice::from_ref(&hub),
-        &[],
-        pki.security(POLICY_SERVER),
-    ))
-    .unwrap();
+    let peer = |id: &str| pki.peer(id, &hub);
+    let server = pki.hub(POLICY_SERVER, &hub);
     let robot0 = peer("robot-0");
     let robot1 = peer("robot-1");
     let capture = peer(CAPTURE_BRIDGE);
@@ -276,18 +279,8 @@ fn a_peer_without_a_certificate_of_the_swarm_gets_nothing_and_delivers_nothing()
     // Another authority's certificate with the policy server's very name.
     let stranger = Pki::new(&[POLICY_SERVER]);
     let hub = tls_port();
-    let server = open_session(&endpoints(
-        std::slice::from_ref(&hub),
-        &[],
-        pki.security(POLICY_SERVER),
-    ))
-    .unwrap();
-    let robot0 = open_session(&endpoints(
-        &["tls/127.0.0.1:0".into()],
-        std::slice::from_ref(&hub),
-        pki.security("robot-0"),
-    ))
-    .unwrap();
+    let server = pki.hub(POLICY_SERVER, &hub);
+    let robot0 = pki.peer("robot-0", &hub);
     wait_peers(&robot0, 1, "robot-0");
 
     let plain_tcp = open_session(&endpoints(
@@ -357,12 +350,7 @@ fn a_message_over_the_size_cap_is_dropped_and_the_next_one_arrives() {
     let hub = tls_port();
     let mut capped = pki.security("robot-0");
     capped.max_message_bytes = Some(256 << 10);
-    let server = open_session(&endpoints(
-        std::slice::from_ref(&hub),
-        &[],
-        pki.security(POLICY_SERVER),
-    ))
-    .unwrap();
+    let server = pki.hub(POLICY_SERVER, &hub);
     let robot0 = open_session(&endpoints(&[], std::slice::from_ref(&hub), capped)).unwrap();
     wait_peers(&robot0, 1, "robot-0");
     let (heard, _s) = listen(&robot0, &key("robot/robot-0/action"));
@@ -509,22 +497,9 @@ fn only_a_policy_server_may_declare_a_failover_token() {
     let _turn = ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
     let pki = Pki::new(&["robot-0", "robot-1", POLICY_SERVER]);
     let hub = tls_port();
-    let server_a = open_session(&endpoints(
-        std::slice::from_ref(&hub),
-        &[],
-        pki.security(POLICY_SERVER),
-    ))
-    .unwrap();
-    let peer = |id: &str| {
-        open_session(&endpoints(
-            &["tls/127.0.0.1:0".into()],
-            std::slice::from_ref(&hub),
-            pki.security(id),
-        ))
-        .unwrap()
-    };
-    let server_b = peer(POLICY_SERVER);
-    let robot1 = peer("robot-1");
+    let server_a = pki.hub(POLICY_SERVER, &hub);
+    let server_b = pki.peer(POLICY_SERVER, &hub);
+    let robot1 = pki.peer("robot-1", &hub);
     for (s, what) in [(&server_a, "server a"), (&server_b, "server b")] {
         wait_peers(s, 2, what);
     }

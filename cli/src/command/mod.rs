@@ -103,14 +103,20 @@ impl From<ZenohMode> for hcswarm_transport::SessionMode {
     }
 }
 
+/// The policy server's default endpoint, `tls/` with a TLS identity, `tcp/` otherwise: where
+/// it listens and the other processes connect when no endpoint is given.
+pub fn default_endpoint(security: &ZenohSecurity) -> String {
+    let scheme = if security.tls.is_some() { "tls" } else { "tcp" };
+    format!("{scheme}/127.0.0.1:7447")
+}
+
 impl ZenohArgs {
     /// The Zenoh settings, with the default endpoint to connect to (the policy server's).
     pub fn endpoints(&self) -> ZenohEndpoints {
         let security = self.security.security();
         let mut connect = self.connect.clone();
         if connect.is_empty() {
-            let scheme = if security.tls.is_some() { "tls" } else { "tcp" };
-            connect.push(format!("{scheme}/127.0.0.1:7447"));
+            connect.push(default_endpoint(&security));
         }
         let mut zenoh = ZenohEndpoints::new(&self.listen, &connect);
         zenoh.low_latency = self.low_latency;

@@ -61,8 +61,7 @@ impl PolicyServerArgs {
         let security = self.security.security();
         let mut listen = self.listen.clone();
         if listen.is_empty() && self.zenoh_mode == super::ZenohMode::Peer {
-            let scheme = if security.tls.is_some() { "tls" } else { "tcp" };
-            listen.push(format!("{scheme}/127.0.0.1:7447"));
+            listen.push(super::default_endpoint(&security));
         }
         let mut zenoh = ZenohEndpoints::new(&listen, &self.connect);
         zenoh.low_latency = self.low_latency;

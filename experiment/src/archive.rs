@@ -1,6 +1,7 @@
 //! The archive of finished runs: evaluation, summaries, thinned metrics, the results table
 //! and the curves.
 
+use crate::compare::Baselines;
 use crate::policy::{bundle_policy, plot_runs};
 use anyhow::{Context, Result};
 use hcswarm_train::eval::{EvalReport, evaluate};
@@ -286,17 +287,31 @@ pub fn read_archive(archive: &Path) -> Result<(BTreeMap<String, Group>, Vec<Stri
 }
 
 /// The results table (markdown): per setting and algorithm, mean ± standard error over seeds
-/// of each seed's evaluation mean, success, and mean wall time.
-pub fn results_table(groups: &BTreeMap<String, Group>, uncurved: &[String]) -> String {
+/// of each seed's evaluation mean, the room captured through the filter (against the
+/// setting's `baselines`, where known), success, and mean wall time.
+pub fn results_table(
+    groups: &BTreeMap<String, Group>,
+    baselines: &BTreeMap<String, Baselines>,
+    uncurved: &[String],
+) -> String {
     let mut lines = vec![
-        "| setting | algorithm | seeds | env-steps | steps to complete | through the filter | success | success through the filter | wall (min) |".to_owned(),
-        "|---|---|---|---|---|---|---|---|---|".to_owned(),
+        "| setting | algorithm | seeds | env-steps | steps to complete | through the filter | room captured through the filter | success | success through the filter | wall (min) |".to_owned(),
+        "|---|---|---|---|---|---|---|---|---|---|".to_owned(),
     ];
     for (key, g) in groups {
         let (setting, algo) = key.split_once('/').unwrap_or((key, ""));
         let env_steps = g.env_steps.iter().copied().max().unwrap_or(0);
+        let room = baselines
+            .get(setting)
+            .and_then(|b| {
+                g.steps_safe
+                    .iter()
+                    .map(|&s| b.room_captured(s))
+                    .collect::<Option<Vec<f64>>>()
+            })
+            .map_or_else(|| "–".to_owned(), |r| format!("{:.0} %", 100.0 * mean(&r)));
         lines.push(format!(
-            "| {setting} | {algo} | {} | {} | {} | {} | {} | {} | {:.1} |",
+            "| {setting} | {algo} | {} | {} | {} | {} | {room} | {} | {} | {:.1} |",
             g.steps.len(),
             general_3(env_steps as f64),
             mean_and_error(&g.steps),
@@ -313,13 +328,47 @@ pub fn results_table(groups: &BTreeMap<String, Group>, uncurved: &[String]) -> S
             uncurved.join(", ")
         ));
     }
+    if !baselines.is_empty() {
+        lines.push(String::new());
+        lines.push(
+            "Room captured: (local baseline - learned) / (local baseline - oracle), in steps to complete through the filter on the same 50 starts, per seed then averaged; the baselines:".to_owned(),
+        );
+        lines.push(String::new());
+        lines.push("| setting | local baseline | oracle |".to_owned());
+        lines.push("|---|---|---|".to_owned());
+        for (setting, b) in baselines {
+            lines.push(format!(
+                "| {setting} | {:.1} | {:.1} |",
+                b.local_steps_safe, b.oracle_steps_safe
+            ));
+        }
+    }
     lines.join("\n") + "\n"
 }
 
 /// Writes results.md and results.json in `out` from the archive; returns the table.
 pub(crate) fn write_results(archive: &Path, out: &Path) -> Result<String> {
     let (groups, uncurved) = read_archive(archive)?;
-    let table = results_table(&groups, &uncurved);
+    let mut baselines = BTreeMap::new();
+    for setting in groups
+        .keys()
+        .filter_map(|k| k.split_once('/').map(|(s, _)| s))
+    {
+        if !baselines.contains_key(setting) {
+            baselines.insert(
+                setting.to_owned(),
+                crate::compare::baselines(archive, setting)?,
+            );
+        }
+    }
+    let mut table = results_table(&groups, &baselines, &uncurved);
+    let significance = crate::compare::significance_table(&groups);
+    if !significance.is_empty() {
+        table.push_str(
+            "\nHC-MARL against the better baseline and its controls (steps to complete through the filter; a negative difference is fewer steps):\n\n",
+        );
+        table.push_str(&significance);
+    }
     std::fs::create_dir_all(out)?;
     std::fs::write(out.join("results.md"), &table)?;
     std::fs::write(
@@ -515,17 +564,28 @@ mod tests {
         );
         // Rendezvous has no curves at all, so none of its runs is missing from them.
         assert_eq!(uncurved, vec!["navigation-3/mappo-s3".to_owned()]);
-        let table = results_table(&groups, &uncurved);
+        let baselines = BTreeMap::from([(
+            "navigation-3".to_owned(),
+            Baselines {
+                local_steps_safe: 400.0,
+                oracle_steps_safe: 200.0,
+            },
+        )]);
+        let table = results_table(&groups, &baselines, &uncurved);
         let rows: Vec<&str> = table.lines().collect();
-        // se = sqrt(((-10)^2 + 0 + 10^2) / 2 / 3) = 5.77
+        // se = sqrt(((-10)^2 + 0 + 10^2) / 2 / 3) = 5.77; room (400 - 2 * steps) / 200.
         assert_eq!(
             rows[2],
-            "| navigation-3 | mappo | 3 | 2e+07 | 190.0 ± 5.8 | 380.0 ± 11.5 | 83 % | 42 % | 10.0 |"
+            "| navigation-3 | mappo | 3 | 2e+07 | 190.0 ± 5.8 | 380.0 ± 11.5 | 10 % | 83 % | 42 % | 10.0 |"
         );
         assert_eq!(
             rows[3],
-            "| rendezvous-3 | hcmarl | 1 | 2e+07 | 12.0 (1 seed) | 24.0 (1 seed) | 100 % | 50 % | 10.0 |"
+            "| rendezvous-3 | hcmarl | 1 | 2e+07 | 12.0 (1 seed) | 24.0 (1 seed) | – | 100 % | 50 % | 10.0 |"
         );
         assert!(rows[5].ends_with("navigation-3/mappo-s3."), "{table}");
+        assert!(
+            table.ends_with("| navigation-3 | 400.0 | 200.0 |\n"),
+            "{table}"
+        );
     }
 }

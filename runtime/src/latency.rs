@@ -44,6 +44,12 @@ impl Stage {
     }
 }
 
+/// Significant figures the stage histograms keep: values within 1 %, which is finer than a
+/// VM's wake-up jitter. Three figures cost 7x the memory (about 0.8 MiB per robot for the six
+/// stages, most of a robot's resident share at 1000 robots) and 7x the time of every quantile a
+/// status reads.
+pub const SIGNIFICANT_FIGURES: u8 = 2;
+
 /// One histogram per stage, in microseconds.
 #[derive(Clone, Debug)]
 pub struct Latencies {
@@ -61,7 +67,10 @@ impl Latencies {
         Self {
             histograms: Stage::ALL
                 .iter()
-                .map(|_| Histogram::new_with_bounds(1, 60_000_000, 3).expect("valid bounds"))
+                .map(|_| {
+                    Histogram::new_with_bounds(1, 60_000_000, SIGNIFICANT_FIGURES)
+                        .expect("valid bounds")
+                })
                 .collect(),
         }
     }
@@ -113,9 +122,10 @@ mod tests {
         assert_eq!(s.len(), 2, "stages without samples are left out");
         let policy = &s[0];
         assert_eq!((policy.stage.as_str(), policy.count), ("policy", 100));
-        assert!((policy.p50_us - 500.0).abs() <= 1.0, "{policy:?}");
-        assert!((policy.p99_us - 990.0).abs() <= 2.0, "{policy:?}");
-        assert_eq!(policy.max_us, 1000.0);
+        // Within the histograms' 1 %.
+        assert!((policy.p50_us - 500.0).abs() <= 5.0, "{policy:?}");
+        assert!((policy.p99_us - 990.0).abs() <= 9.9, "{policy:?}");
+        assert!((policy.max_us - 1000.0).abs() <= 10.0, "{policy:?}");
         assert_eq!(s[1].p50_us, 1.0, "zero is recorded as the smallest bucket");
     }
 }

@@ -31,7 +31,7 @@ pub mod metrics;
 
 pub use fleet::{FleetOutcome, parse_robot_ids, run_fleet};
 
-pub use latency::{Latencies, Stage};
+pub use latency::{Latencies, SIGNIFICANT_FIGURES, Stage};
 pub use metrics::RuntimeMetrics;
 
 use hcswarm_adapters::{BodyKind, RobotAdapter, Sensed, Waker};

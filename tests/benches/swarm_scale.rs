@@ -51,6 +51,7 @@ fn main() {
         "| robots | ticks | sense->wheels p50 | p99 | stopped robot-ticks | late node ticks | collisions | CPU (cores) | RSS per robot | messages/s |"
     );
     println!("|---|---|---|---|---|---|---|---|---|---|");
+    let mut stages = Vec::new();
     for n in sizes {
         let out = std::process::Command::new(std::env::current_exe().unwrap())
             .env(CHILD_ENV, n.to_string())
@@ -62,8 +63,28 @@ fn main() {
             Some(row) if out.status.success() => println!("{row}"),
             _ => println!("| {n} | failed: {} |", text.trim()),
         }
+        stages.extend(
+            text.lines()
+                .filter_map(|l| l.strip_prefix(STAGES))
+                .map(str::to_owned),
+        );
+    }
+    // Where the time goes: each stage of the runtimes' loop, merged over every robot.
+    println!();
+    println!(
+        "| robots |{}",
+        Stage::ALL
+            .map(|s| format!(" {} p50 / p99 |", s.name()))
+            .concat()
+    );
+    println!("|---|{}", "---|".repeat(Stage::ALL.len()));
+    for row in stages {
+        println!("{row}");
     }
 }
+
+/// Marks the child's line of per-stage latencies.
+const STAGES: &str = "stages:";
 
 fn seconds() -> u64 {
     std::env::var("HCSWARM_SCALE_SECONDS")
@@ -164,7 +185,10 @@ fn child(n: usize) {
     });
     tokio.block_on(server.shutdown());
 
-    let mut total = Histogram::<u64>::new_with_bounds(1, 60_000_000, 3).unwrap();
+    let mut total =
+        Histogram::<u64>::new_with_bounds(1, 60_000_000, hcswarm_runtime::SIGNIFICANT_FIGURES)
+            .unwrap();
+    let mut per_stage = Stage::ALL.map(|_| total.clone());
     let (mut robot_ticks, mut stopped, mut failed) = (0u64, 0u64, 0usize);
     for outcome in &outcomes {
         match (&outcome.result, &outcome.latencies) {
@@ -172,6 +196,9 @@ fn child(n: usize) {
                 robot_ticks += report.ticks;
                 stopped += report.stopped_ticks + report.sense_failures;
                 total.add(latencies.histogram(Stage::Total)).unwrap();
+                for (h, stage) in per_stage.iter_mut().zip(Stage::ALL) {
+                    h.add(latencies.histogram(stage)).unwrap();
+                }
             }
             _ => failed += 1,
         }
@@ -193,5 +220,13 @@ fn child(n: usize) {
         cpu.as_secs_f64() / wall.as_secs_f64(),
         resident.saturating_sub(before) as f64 / 1024.0 / n as f64,
         messages / run_s,
+    );
+    let ms = |h: &Histogram<u64>, q: f64| h.value_at_quantile(q) as f64 / 1000.0;
+    println!(
+        "{STAGES}| {n} |{}",
+        per_stage
+            .iter()
+            .map(|h| format!(" {:.2} / {:.2} ms |", ms(h, 0.5), ms(h, 0.99)))
+            .collect::<String>()
     );
 }

@@ -1,0 +1,251 @@
+//! What the results say beyond the means: each setting's room for cooperation captured
+//! (against its scripted baselines on the same starts), and HC-MARL against the best
+//! baseline and its own controls, with bootstrap intervals over seeds.
+
+use crate::archive::{EVAL_EPISODES, EVAL_SEED, Group, mean};
+use anyhow::{Context, Result};
+use hcswarm_core::Task;
+use hcswarm_sim::{LocalPolicy, OraclePolicy, TaskConfig, TeamPolicy};
+use hcswarm_train::eval::evaluate;
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use serde::{Deserialize, Serialize};
+use std::collections::BTreeMap;
+use std::path::Path;
+
+/// A setting's scripted baselines through the filter, on the starts every run is evaluated
+/// on ([`EVAL_EPISODES`] episodes from [`EVAL_SEED`]); `ARCHIVE/SETTING/baselines.json`.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Baselines {
+    /// Steps to complete of the local policy (what each robot does with its own view).
+    pub local_steps_safe: f64,
+    /// Steps to complete of the oracle (one that sees the whole state).
+    pub oracle_steps_safe: f64,
+}
+
+impl Baselines {
+    /// The share of the room between the local baseline and the oracle that `steps_safe`
+    /// captures: 0 at the local baseline, 1 at the oracle; `None` when there is no room.
+    pub fn room_captured(&self, steps_safe: f64) -> Option<f64> {
+        let room = self.local_steps_safe - self.oracle_steps_safe;
+        (room > 0.0).then(|| (self.local_steps_safe - steps_safe) / room)
+    }
+}
+
+/// The baselines of `setting` (a `TASK-N` directory of `archive`): read from its
+/// `baselines.json`, else evaluated now and written there.
+pub fn baselines(archive: &Path, setting: &str) -> Result<Baselines> {
+    let path = archive.join(setting).join("baselines.json");
+    if path.exists() {
+        let text = std::fs::read_to_string(&path)?;
+        return serde_json::from_str(&text).with_context(|| format!("parsing {}", path.display()));
+    }
+    let (task, agents) = setting
+        .rsplit_once('-')
+        .and_then(|(t, n)| Some((t.parse::<Task>().ok()?, n.parse::<usize>().ok()?)))
+        .with_context(|| format!("{setting:?} is not a TASK-N setting"))?;
+    let config = TaskConfig::new(task, agents);
+    let steps = |policy: &mut dyn TeamPolicy, name: &str| -> Result<f64> {
+        let report = evaluate(policy, name, config.clone(), EVAL_EPISODES, EVAL_SEED, true)?;
+        Ok(report.stats.steps_mean)
+    };
+    let b = Baselines {
+        local_steps_safe: steps(&mut LocalPolicy::new(), "local")?,
+        oracle_steps_safe: steps(&mut OraclePolicy::new(), "oracle")?,
+    };
+    std::fs::create_dir_all(path.parent().expect("a setting directory"))?;
+    std::fs::write(&path, serde_json::to_string_pretty(&b)? + "\n")?;
+    Ok(b)
+}
+
+/// Resamples drawn for each bootstrap interval.
+pub const BOOTSTRAP_DRAWS: usize = 10_000;
+
+/// The difference of means `mean(a) - mean(b)` and its 95 % percentile bootstrap interval:
+/// each group's seeds resampled with replacement, `draws` times, from a fixed seed.
+pub fn bootstrap_difference(a: &[f64], b: &[f64], draws: usize, seed: u64) -> (f64, f64, f64) {
+    let mut rng = ChaCha8Rng::seed_from_u64(seed);
+    let mut resampled_mean = |v: &[f64]| -> f64 {
+        (0..v.len())
+            .map(|_| v[rng.random_range(0..v.len())])
+            .sum::<f64>()
+            / v.len() as f64
+    };
+    let mut d: Vec<f64> = (0..draws)
+        .map(|_| resampled_mean(a) - resampled_mean(b))
+        .collect();
+    d.sort_by(f64::total_cmp);
+    let at = |q: f64| d[((q * (draws - 1) as f64).round() as usize).min(draws - 1)];
+    (mean(a) - mean(b), at(0.025), at(0.975))
+}
+
+/// The arms HC-MARL is held against in a setting: the better baseline (fewer steps through
+/// the filter), then its two controls.
+const BASELINES: [&str; 2] = ["mappo", "happo"];
+const CONTROLS: [&str; 2] = ["hcmarl-k1", "hcmarl-frozen"];
+
+/// The significance table (markdown): per setting where HC-MARL has two seeds or more, its
+/// steps through the filter against the better of MAPPO and HAPPO and against each control,
+/// as a difference of means over seeds with a 95 % bootstrap interval. Empty when no setting
+/// has such a pair.
+pub fn significance_table(groups: &BTreeMap<String, Group>) -> String {
+    let mut lines = Vec::new();
+    let settings: Vec<&str> = groups
+        .keys()
+        .filter_map(|k| k.split_once('/').map(|(s, _)| s))
+        .collect::<std::collections::BTreeSet<_>>()
+        .into_iter()
+        .collect();
+    for setting in settings {
+        let group = |arm: &str| {
+            groups
+                .get(&format!("{setting}/{arm}"))
+                .filter(|g| g.steps_safe.len() >= 2)
+        };
+        let Some(hcmarl) = group("hcmarl") else {
+            continue;
+        };
+        let best = BASELINES
+            .iter()
+            .filter_map(|a| group(a).map(|g| (*a, g)))
+            .min_by(|x, y| mean(&x.1.steps_safe).total_cmp(&mean(&y.1.steps_safe)));
+        let others = best
+            .into_iter()
+            .chain(CONTROLS.iter().filter_map(|a| group(a).map(|g| (*a, g))));
+        for (arm, other) in others {
+            let (d, lo, hi) = bootstrap_difference(
+                &hcmarl.steps_safe,
+                &other.steps_safe,
+                BOOTSTRAP_DRAWS,
+                EVAL_SEED,
+            );
+            let reading = if hi < 0.0 {
+                "HC-MARL faster"
+            } else if lo > 0.0 {
+                "HC-MARL slower"
+            } else {
+                "within the spread"
+            };
+            lines.push(format!(
+                "| {setting} | {arm} | {} vs {} | {d:+.1} | [{lo:+.1}, {hi:+.1}] | {reading} |",
+                hcmarl.steps_safe.len(),
+                other.steps_safe.len(),
+            ));
+        }
+    }
+    if lines.is_empty() {
+        return String::new();
+    }
+    let mut table = vec![
+        "| setting | HC-MARL against | seeds | steps through the filter, HC-MARL minus it | 95 % bootstrap interval | reading |".to_owned(),
+        "|---|---|---|---|---|---|".to_owned(),
+    ];
+    table.extend(lines);
+    table.join("\n") + "\n"
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn room_captured_runs_from_the_local_baseline_to_the_oracle() {
+        let b = Baselines {
+            local_steps_safe: 600.0,
+            oracle_steps_safe: 200.0,
+        };
+        assert_eq!(b.room_captured(600.0), Some(0.0));
+        assert_eq!(b.room_captured(200.0), Some(1.0));
+        assert_eq!(b.room_captured(500.0), Some(0.25));
+        assert_eq!(b.room_captured(700.0), Some(-0.25), "worse than local");
+        let none = Baselines {
+            local_steps_safe: 14.0,
+            oracle_steps_safe: 14.0,
+        };
+        assert_eq!(none.room_captured(13.0), None);
+    }
+
+    #[test]
+    fn the_bootstrap_interval_separates_distinct_groups_and_spans_overlapping_ones() {
+        let fast = [400.0, 410.0, 395.0, 405.0, 402.0];
+        let slow = [600.0, 590.0, 610.0, 605.0, 598.0];
+        let (d, lo, hi) = bootstrap_difference(&fast, &slow, BOOTSTRAP_DRAWS, 1);
+        assert!((d - (402.4 - 600.6)).abs() < 1e-9);
+        assert!(lo <= d && d <= hi && hi < 0.0, "{lo} {d} {hi}");
+        let (_, lo, hi) = bootstrap_difference(&fast, &[390.0, 420.0, 400.0], BOOTSTRAP_DRAWS, 1);
+        assert!(lo < 0.0 && hi > 0.0, "{lo} {hi}");
+        // The same seed, the same interval.
+        assert_eq!(
+            bootstrap_difference(&fast, &slow, 1000, 7),
+            bootstrap_difference(&fast, &slow, 1000, 7)
+        );
+    }
+
+    fn group(steps_safe: &[f64]) -> Group {
+        Group {
+            steps_safe: steps_safe.to_vec(),
+            ..Default::default()
+        }
+    }
+
+    #[test]
+    fn hcmarl_is_held_against_the_better_baseline_and_both_controls() {
+        let mut groups = BTreeMap::new();
+        groups.insert(
+            "predator-prey-3/hcmarl".into(),
+            group(&[400.0, 410.0, 405.0]),
+        );
+        groups.insert(
+            "predator-prey-3/mappo".into(),
+            group(&[500.0, 520.0, 510.0]),
+        );
+        groups.insert(
+            "predator-prey-3/happo".into(),
+            group(&[450.0, 700.0, 600.0]),
+        );
+        groups.insert(
+            "predator-prey-3/hcmarl-k1".into(),
+            group(&[390.0, 420.0, 400.0]),
+        );
+        // One seed is not a spread: left out.
+        groups.insert("predator-prey-3/hcmarl-frozen".into(), group(&[300.0]));
+        groups.insert("rendezvous-10/mappo".into(), group(&[150.0, 151.0]));
+        let table = significance_table(&groups);
+        let rows: Vec<&str> = table.lines().skip(2).collect();
+        assert_eq!(rows.len(), 2, "{table}");
+        assert!(
+            rows[0].starts_with("| predator-prey-3 | mappo | 3 vs 3 | -105.0 |"),
+            "MAPPO is the better baseline (510 against 583): {table}"
+        );
+        assert!(rows[0].ends_with("| HC-MARL faster |"), "{table}");
+        assert!(
+            rows[1].starts_with("| predator-prey-3 | hcmarl-k1 |"),
+            "{table}"
+        );
+        assert!(rows[1].ends_with("| within the spread |"), "{table}");
+        assert_eq!(significance_table(&BTreeMap::new()), "");
+    }
+
+    #[test]
+    fn baselines_are_evaluated_once_then_read_back() {
+        let dir = tempfile::tempdir().unwrap();
+        let b = baselines(dir.path(), "rendezvous-3").unwrap();
+        assert!(
+            b.local_steps_safe >= 1.0 && b.oracle_steps_safe >= 1.0,
+            "{b:?}"
+        );
+        assert!(b.oracle_steps_safe <= b.local_steps_safe + 5.0, "{b:?}");
+        let path = dir.path().join("rendezvous-3/baselines.json");
+        let written: Baselines =
+            serde_json::from_str(&std::fs::read_to_string(&path).unwrap()).unwrap();
+        assert_eq!(written, b);
+        // Read back, not evaluated again.
+        let fake = Baselines {
+            local_steps_safe: 1.0,
+            oracle_steps_safe: 0.5,
+        };
+        std::fs::write(&path, serde_json::to_string(&fake).unwrap()).unwrap();
+        assert_eq!(baselines(dir.path(), "rendezvous-3").unwrap(), fake);
+        assert!(baselines(dir.path(), "tag-3").is_err());
+    }
+}

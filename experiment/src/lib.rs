@@ -218,10 +218,33 @@ fn hours(seconds: f64) -> String {
     }
 }
 
+/// Wall seconds a run has already trained: its archived summary's, else its last update's.
+fn spent_seconds(spec: &Spec, run: &str) -> f64 {
+    let summary = std::fs::read_to_string(spec.archive.join(run).join("summary.json"))
+        .ok()
+        .and_then(|t| serde_json::from_str::<RunResult>(&t).ok())
+        .map(|r| r.wall_s);
+    summary
+        .or_else(|| {
+            std::fs::read_to_string(spec.runs.join(run).join("metrics.csv"))
+                .ok()
+                .and_then(|m| last_value(&m, "wall_s").ok())
+        })
+        .unwrap_or(0.0)
+}
+
 /// What a call would do, one line per run with the time left estimated from measured
-/// throughput, a total per stage, and the env-steps left; changes nothing.
+/// throughput, a total per stage, and the env-steps left; with the spec's `budget_hours`,
+/// where the budget ends (the hours already spent on its runs count). Changes nothing.
 pub fn plan(spec: &Spec) -> String {
     let mut lines = Vec::new();
+    let budget_s = spec.budget_hours.map(|h| h * 3600.0);
+    let spent_s: f64 = spec
+        .runs()
+        .iter()
+        .map(|r| spent_seconds(spec, &r.name))
+        .sum();
+    let mut over_budget = false;
     let (mut to_train, mut left) = (0, 0u64);
     let (mut total_s, mut unknown) = (0.0, 0usize);
     let mut stage_s: Vec<(String, f64, usize)> = Vec::new();
@@ -275,6 +298,16 @@ pub fn plan(spec: &Spec) -> String {
                 )
             }
         };
+        if let Some(b) = budget_s
+            && !over_budget
+            && spent_s + total_s > b
+        {
+            over_budget = true;
+            lines.push(format!(
+                "-- the budget of {} ends here: this run and those below do not fit",
+                hours(b)
+            ));
+        }
         lines.push(format!("{run:<28} {what}"));
     }
     for (stage, s, u) in &stage_s {
@@ -297,5 +330,79 @@ pub fn plan(spec: &Spec) -> String {
             String::new()
         }
     ));
+    if let Some(b) = budget_s {
+        let over = spent_s + total_s - b;
+        lines.push(format!(
+            "budget {}: {} spent, {}",
+            hours(b),
+            hours(spent_s),
+            if over > 0.0 {
+                format!("about {} over", hours(over))
+            } else {
+                format!("about {} to spare", hours(-over))
+            }
+        ));
+    }
     lines.join("\n")
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_plan_marks_where_the_budget_ends_counting_the_hours_spent() {
+        let dir = tempfile::tempdir().unwrap();
+        let archive = dir.path().join("archive");
+        // One archived run: an hour for 1000 env-steps of 2 robots.
+        let done = archive.join("rendezvous-2/mappo-s1");
+        std::fs::create_dir_all(&done).unwrap();
+        let result = RunResult {
+            wall_s: 3600.0,
+            env_steps: 1000,
+            steps: 10.0,
+            success: 1.0,
+            steps_safe: 10.0,
+            success_safe: 1.0,
+        };
+        std::fs::write(
+            done.join("summary.json"),
+            serde_json::to_string(&result).unwrap(),
+        )
+        .unwrap();
+        let spec = |budget: &str| -> Spec {
+            toml::from_str(&format!(
+                r#"runs = "{}"
+archive = "{}"
+{budget}
+[arms.mappo]
+algo = "mappo"
+
+[[stage]]
+name = "only"
+settings = ["rendezvous:2:1000"]
+arms = ["mappo"]
+seeds = [1, 2, 3, 4]
+"#,
+                dir.path().join("runs").display(),
+                archive.display()
+            ))
+            .unwrap()
+        };
+        // Spent 1 h; seeds 2, 3, 4 an hour each: seed 3 is the first past 2.5 h.
+        let plan = plan(&spec("budget_hours = 2.5"));
+        let lines: Vec<&str> = plan.lines().collect();
+        let at = |prefix: &str| lines.iter().position(|l| l.starts_with(prefix)).unwrap();
+        let marker = at("-- the budget of 2.5 h ends here");
+        assert_eq!(marker, at("rendezvous-2/mappo-s3") - 1, "{plan}");
+        assert!(at("rendezvous-2/mappo-s2") < marker, "{plan}");
+        assert!(
+            plan.ends_with("budget 2.5 h: 1.0 h spent, about 1.5 h over"),
+            "{plan}"
+        );
+        let plan = super::plan(&spec("budget_hours = 10"));
+        assert!(!plan.contains("ends here"), "{plan}");
+        assert!(plan.ends_with("about 6.0 h to spare"), "{plan}");
+        assert!(!super::plan(&spec("")).contains("budget"));
+    }
 }

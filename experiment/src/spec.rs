@@ -73,6 +73,10 @@ pub struct Spec {
     /// spec's own archive).
     #[serde(default)]
     pub estimate_from: Vec<PathBuf>,
+    /// Hours of training the whole protocol may take on this machine, runs done included:
+    /// the dry run marks the first run that would not fit.
+    #[serde(default)]
+    pub budget_hours: Option<f64>,
 }
 
 fn default_configs() -> PathBuf {

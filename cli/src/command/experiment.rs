@@ -129,5 +129,6 @@ fn spec_of_flags(args: &ExperimentArgs) -> Spec {
             seeds: args.seeds.clone(),
         }],
         estimate_from: Vec::new(),
+        budget_hours: None,
     }
 }

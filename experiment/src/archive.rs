@@ -27,6 +27,10 @@ pub struct RunResult {
     /// The same episodes through each robot's safety filter.
     pub steps_safe: f64,
     pub success_safe: f64,
+    /// Metres each robot travelled per episode through the filter (0 in summaries made
+    /// before it was measured).
+    #[serde(default)]
+    pub distance_safe: f64,
 }
 
 /// Where results.md, results.json and the curves go: the archive's parent.
@@ -140,6 +144,7 @@ pub fn run_result(metrics: &str, reports: &[EvalReport]) -> Result<RunResult> {
         success: plain.stats.success_rate,
         steps_safe: safe.stats.steps_mean,
         success_safe: safe.stats.success_rate,
+        distance_safe: safe.stats.distance_per_robot_mean,
     })
 }
 
@@ -239,6 +244,8 @@ pub struct Group {
     pub steps_safe: Vec<f64>,
     pub success: Vec<f64>,
     pub success_safe: Vec<f64>,
+    /// Metres per robot and episode through the filter, of the runs that measured it.
+    pub distance_safe: Vec<f64>,
     pub wall: Vec<f64>,
     pub env_steps: Vec<u64>,
 }
@@ -273,6 +280,9 @@ pub fn read_archive(archive: &Path) -> Result<(BTreeMap<String, Group>, Vec<Stri
             g.steps_safe.push(r.steps_safe);
             g.success.push(r.success);
             g.success_safe.push(r.success_safe);
+            if r.distance_safe > 0.0 {
+                g.distance_safe.push(r.distance_safe);
+            }
             g.wall.push(r.wall_s);
             g.env_steps.push(r.env_steps);
             if !has_metrics {
@@ -295,8 +305,8 @@ pub fn results_table(
     uncurved: &[String],
 ) -> String {
     let mut lines = vec![
-        "| setting | algorithm | seeds | env-steps | steps to complete | through the filter | room captured through the filter | success | success through the filter | wall (min) |".to_owned(),
-        "|---|---|---|---|---|---|---|---|---|---|".to_owned(),
+        "| setting | algorithm | seeds | env-steps | steps to complete | through the filter | room captured through the filter | success | success through the filter | distance per robot through the filter (m) | wall (min) |".to_owned(),
+        "|---|---|---|---|---|---|---|---|---|---|---|".to_owned(),
     ];
     for (key, g) in groups {
         let (setting, algo) = key.split_once('/').unwrap_or((key, ""));
@@ -310,8 +320,14 @@ pub fn results_table(
                     .collect::<Option<Vec<f64>>>()
             })
             .map_or_else(|| "–".to_owned(), |r| format!("{:.0} %", 100.0 * mean(&r)));
+        // Only where every seed measured it: a mean of some seeds would mislead.
+        let distance = if g.distance_safe.len() == g.steps_safe.len() {
+            format!("{:.2}", mean(&g.distance_safe))
+        } else {
+            "–".to_owned()
+        };
         lines.push(format!(
-            "| {setting} | {algo} | {} | {} | {} | {} | {room} | {} | {} | {:.1} |",
+            "| {setting} | {algo} | {} | {} | {} | {} | {room} | {} | {} | {distance} | {:.1} |",
             g.steps.len(),
             general_3(env_steps as f64),
             mean_and_error(&g.steps),
@@ -499,6 +515,7 @@ mod tests {
         let stats = hcswarm_sim::EpisodeStats {
             steps_mean: steps,
             success_rate: success,
+            distance_per_robot_mean: steps / 100.0,
             ..Default::default()
         };
         EvalReport {
@@ -527,7 +544,8 @@ mod tests {
                 steps: 200.0,
                 success: 1.0,
                 steps_safe: 300.0,
-                success_safe: 0.9
+                success_safe: 0.9,
+                distance_safe: 3.0,
             }
         );
         assert!(run_result(&csv(10), &[report(false, 1.0, 1.0)]).is_err());
@@ -547,6 +565,12 @@ mod tests {
                 success,
                 steps_safe: steps * 2.0,
                 success_safe: success / 2.0,
+                // Rendezvous's run predates the measure.
+                distance_safe: if run.starts_with("rendezvous") {
+                    0.0
+                } else {
+                    steps / 50.0
+                },
             };
             std::fs::write(d.join("summary.json"), serde_json::to_string(&r).unwrap()).unwrap();
             if metrics {
@@ -576,11 +600,11 @@ mod tests {
         // se = sqrt(((-10)^2 + 0 + 10^2) / 2 / 3) = 5.77; room (400 - 2 * steps) / 200.
         assert_eq!(
             rows[2],
-            "| navigation-3 | mappo | 3 | 2e+07 | 190.0 ± 5.8 | 380.0 ± 11.5 | 10 % | 83 % | 42 % | 10.0 |"
+            "| navigation-3 | mappo | 3 | 2e+07 | 190.0 ± 5.8 | 380.0 ± 11.5 | 10 % | 83 % | 42 % | 3.80 | 10.0 |"
         );
         assert_eq!(
             rows[3],
-            "| rendezvous-3 | hcmarl | 1 | 2e+07 | 12.0 (1 seed) | 24.0 (1 seed) | – | 100 % | 50 % | 10.0 |"
+            "| rendezvous-3 | hcmarl | 1 | 2e+07 | 12.0 (1 seed) | 24.0 (1 seed) | – | 100 % | 50 % | – | 10.0 |"
         );
         assert!(rows[5].ends_with("navigation-3/mappo-s3."), "{table}");
         assert!(

@@ -364,6 +364,7 @@ mod tests {
             success: 1.0,
             steps_safe: 10.0,
             success_safe: 1.0,
+            distance_safe: 1.0,
         };
         std::fs::write(
             done.join("summary.json"),

@@ -19,6 +19,9 @@ pub struct EpisodeInfo {
     pub collisions: u32,
     /// Sum of the team reward.
     pub episode_return: f32,
+    /// Metres each robot travelled, averaged over the team.
+    #[serde(default)]
+    pub distance_per_robot: f32,
 }
 
 /// One environment's share of a batched step: the environment, its actions, then its
@@ -268,6 +271,7 @@ impl BatchedEnv {
                         success: out.terminated,
                         collisions: env.episode_collisions(),
                         episode_return: env.episode_return(),
+                        distance_per_robot: env.episode_distance_per_robot(),
                     });
                     env.reset();
                 } else {

@@ -119,6 +119,8 @@ pub struct Env {
     /// Collisions (robot pairs + robot-obstacle contacts) in the current episode.
     episode_collisions: u32,
     episode_return: f32,
+    /// Path length of every robot's axle centre in the current episode, summed (m).
+    episode_distance: f64,
     /// Predator-Prey training curriculum: the share of episodes whose prey starts in sight
     /// of a predator (0 outside a curriculum: the task's own starts).
     prey_in_sight_share: f32,
@@ -150,6 +152,7 @@ impl Env {
             sensing_grid: Grid::default(),
             episode_collisions: 0,
             episode_return: 0.0,
+            episode_distance: 0.0,
             prey_in_sight_share: 0.0,
             config,
         };
@@ -223,6 +226,12 @@ impl Env {
         self.episode_return
     }
 
+    /// Metres each robot's axle centre travelled in the current episode, averaged over the
+    /// team (the distance a real robot's odometry would report).
+    pub fn episode_distance_per_robot(&self) -> f32 {
+        (self.episode_distance / self.world.robots.len().max(1) as f64) as f32
+    }
+
     /// Starts a new episode with fresh random starts drawn from this environment's stream.
     pub fn reset(&mut self) {
         // Starts and in-episode draws come from separate streams, so episode k starts the
@@ -235,6 +244,7 @@ impl Env {
         self.step = 0;
         self.episode_collisions = 0;
         self.episode_return = 0.0;
+        self.episode_distance = 0.0;
         self.potential = self.compute_potential();
         // The robots stand still before the first step: every slot holds the start.
         self.measure();
@@ -438,6 +448,12 @@ impl Env {
         }
         let dt = c.control_period_s;
         let contacts = self.world.step(&self.wheels, dt, c.substeps);
+        self.episode_distance += self
+            .world
+            .robots
+            .iter()
+            .map(|r| f64::from(r.twist.v.abs() * dt))
+            .sum::<f64>();
         if self.prey.is_some() {
             self.step_prey(dt);
         }
@@ -954,6 +970,31 @@ mod tests {
             );
         }
         assert!(easy.set_prey_in_sight_share(1.5).is_err());
+    }
+
+    #[test]
+    fn the_distance_travelled_is_each_robots_path_averaged_over_the_team() {
+        let mut e = env(Task::Rendezvous, 3);
+        e.set_robots(&[
+            pose(-0.8, -0.8, 0.0),
+            pose(0.8, 0.8, PI),
+            pose(0.8, -0.8, 0.0),
+        ]);
+        let start = e.world().robots[0].position();
+        for _ in 0..10 {
+            e.step(&[[1.0, 0.0], [0.0, 0.0], [0.0, 0.0]]);
+        }
+        // Only robot 0 moves, straight ahead: its path is its displacement.
+        let moved = (e.world().robots[0].position() - start).norm();
+        assert!(moved > 0.05, "{moved}");
+        let d = e.episode_distance_per_robot();
+        assert!(
+            (d - moved / 3.0).abs() < 1e-4,
+            "{d} against {}",
+            moved / 3.0
+        );
+        e.reset();
+        assert_eq!(e.episode_distance_per_robot(), 0.0);
     }
 
     #[test]

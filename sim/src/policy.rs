@@ -505,6 +505,7 @@ pub fn run_episode(
                 success: out.terminated,
                 collisions: env.episode_collisions(),
                 episode_return: env.episode_return(),
+                distance_per_robot: env.episode_distance_per_robot(),
             };
             env.reset();
             return info;

@@ -13,6 +13,10 @@ pub struct EpisodeStats {
     pub success_rate: f64,
     pub collisions_mean: f64,
     pub return_mean: f64,
+    /// Metres each robot travelled per episode, mean over episodes (absent in reports made
+    /// before it was measured: 0).
+    #[serde(default)]
+    pub distance_per_robot_mean: f64,
 }
 
 impl EpisodeStats {
@@ -39,6 +43,11 @@ impl EpisodeStats {
             success_rate: infos.iter().filter(|i| i.success).count() as f64 / nf,
             collisions_mean: infos.iter().map(|i| i.collisions as f64).sum::<f64>() / nf,
             return_mean: infos.iter().map(|i| i.episode_return as f64).sum::<f64>() / nf,
+            distance_per_robot_mean: infos
+                .iter()
+                .map(|i| f64::from(i.distance_per_robot))
+                .sum::<f64>()
+                / nf,
         }
     }
 }
@@ -54,6 +63,7 @@ mod tests {
             success,
             collisions: 1,
             episode_return: 2.0,
+            distance_per_robot: steps as f32 / 100.0,
         };
         let s = EpisodeStats::from_episodes(&[info(100, true), info(200, true), info(500, false)]);
         assert_eq!(s.episodes, 3);
@@ -61,6 +71,7 @@ mod tests {
         // Sample std 208.17; standard error 208.17 / sqrt(3).
         assert!((s.steps_std_error - 120.185).abs() < 1e-2);
         assert!((s.success_rate - 2.0 / 3.0).abs() < 1e-9);
+        assert!((s.distance_per_robot_mean - 8.0 / 3.0).abs() < 1e-6);
         assert_eq!(EpisodeStats::from_episodes(&[]).episodes, 0);
     }
 }

@@ -6,7 +6,7 @@ use crate::policy::{bundle_policy, plot_runs};
 use anyhow::{Context, Result};
 use hcswarm_train::eval::{EvalReport, evaluate};
 use serde::{Deserialize, Serialize};
-use std::collections::BTreeMap;
+use std::collections::{BTreeMap, BTreeSet};
 use std::path::{Path, PathBuf};
 
 /// Most rows of an archived `metrics.csv` (the last update is always kept).
@@ -250,6 +250,14 @@ pub struct Group {
     pub env_steps: Vec<u64>,
 }
 
+/// The settings of `groups` (keyed `SETTING/ALGO`), each once, in order.
+pub(crate) fn settings_of(groups: &BTreeMap<String, Group>) -> BTreeSet<&str> {
+    groups
+        .keys()
+        .filter_map(|k| k.split_once('/').map(|(s, _)| s))
+        .collect()
+}
+
 /// The archive's runs grouped by `SETTING/ALGO`, and the runs whose metrics were lost (they
 /// count in the table, but not in the curves).
 pub fn read_archive(archive: &Path) -> Result<(BTreeMap<String, Group>, Vec<String>)> {
@@ -365,18 +373,10 @@ pub fn results_table(
 /// Writes results.md and results.json in `out` from the archive; returns the table.
 pub(crate) fn write_results(archive: &Path, out: &Path) -> Result<String> {
     let (groups, uncurved) = read_archive(archive)?;
-    let mut baselines = BTreeMap::new();
-    for setting in groups
-        .keys()
-        .filter_map(|k| k.split_once('/').map(|(s, _)| s))
-    {
-        if !baselines.contains_key(setting) {
-            baselines.insert(
-                setting.to_owned(),
-                crate::compare::baselines(archive, setting)?,
-            );
-        }
-    }
+    let baselines = settings_of(&groups)
+        .into_iter()
+        .map(|s| Ok((s.to_owned(), crate::compare::baselines(archive, s)?)))
+        .collect::<Result<BTreeMap<_, _>>>()?;
     let mut table = results_table(&groups, &baselines, &uncurved);
     let significance = crate::compare::significance_table(&groups);
     if !significance.is_empty() {
@@ -455,6 +455,11 @@ mod tests {
             }
         );
         assert_eq!(s.to_string(), "predator-prey-3");
+        assert_eq!(
+            Setting::task_and_robots(&s.to_string()),
+            Some((Task::PredatorPrey, 3))
+        );
+        assert_eq!(Setting::task_and_robots("tag-3"), None);
         for bad in [
             "rendezvous:3",
             "rendezvous:0:100",

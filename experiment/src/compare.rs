@@ -2,9 +2,9 @@
 //! (against its scripted baselines on the same starts), and HC-MARL against the best
 //! baseline and its own controls, with bootstrap intervals over seeds.
 
-use crate::archive::{EVAL_EPISODES, EVAL_SEED, Group, mean};
+use crate::Setting;
+use crate::archive::{EVAL_EPISODES, EVAL_SEED, Group, mean, settings_of};
 use anyhow::{Context, Result};
-use hcswarm_core::Task;
 use hcswarm_sim::{LocalPolicy, OraclePolicy, TaskConfig, TeamPolicy};
 use hcswarm_train::eval::evaluate;
 use rand::{Rng, SeedableRng};
@@ -40,9 +40,7 @@ pub fn baselines(archive: &Path, setting: &str) -> Result<Baselines> {
         let text = std::fs::read_to_string(&path)?;
         return serde_json::from_str(&text).with_context(|| format!("parsing {}", path.display()));
     }
-    let (task, agents) = setting
-        .rsplit_once('-')
-        .and_then(|(t, n)| Some((t.parse::<Task>().ok()?, n.parse::<usize>().ok()?)))
+    let (task, agents) = Setting::task_and_robots(setting)
         .with_context(|| format!("{setting:?} is not a TASK-N setting"))?;
     let config = TaskConfig::new(task, agents);
     let steps = |policy: &mut dyn TeamPolicy, name: &str| -> Result<f64> {
@@ -90,13 +88,7 @@ const CONTROLS: [&str; 2] = ["hcmarl-k1", "hcmarl-frozen"];
 /// has such a pair.
 pub fn significance_table(groups: &BTreeMap<String, Group>) -> String {
     let mut lines = Vec::new();
-    let settings: Vec<&str> = groups
-        .keys()
-        .filter_map(|k| k.split_once('/').map(|(s, _)| s))
-        .collect::<std::collections::BTreeSet<_>>()
-        .into_iter()
-        .collect();
-    for setting in settings {
+    for setting in settings_of(groups) {
         let group = |arm: &str| {
             groups
                 .get(&format!("{setting}/{arm}"))

@@ -154,12 +154,10 @@ fn measured_runs(archives: &[&Path]) -> Vec<Measured> {
     let mut out = Vec::new();
     for setting in archives.iter().flat_map(|a| subdirs(a).unwrap_or_default()) {
         let setting_name = dir_name(&setting);
-        let Some(agents) = setting_name
-            .rsplit_once('-')
-            .and_then(|(_, n)| n.parse::<f64>().ok())
-        else {
+        let Some((_, agents)) = Setting::task_and_robots(&setting_name) else {
             continue;
         };
+        let agents = agents as f64;
         for run in subdirs(&setting).unwrap_or_default() {
             let Some(r) = std::fs::read_to_string(run.join("summary.json"))
                 .ok()

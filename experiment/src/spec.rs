@@ -46,6 +46,15 @@ impl FromStr for Setting {
     }
 }
 
+impl Setting {
+    /// The task and team size of a setting's directory name, `TASK-N` (what `Display`
+    /// writes, less the budget).
+    pub fn task_and_robots(dir: &str) -> Option<(Task, usize)> {
+        let (task, n) = dir.rsplit_once('-')?;
+        Some((task.parse().ok()?, n.parse().ok()?))
+    }
+}
+
 impl fmt::Display for Setting {
     /// The setting's directory name, `TASK-N`.
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {

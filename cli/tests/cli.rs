@@ -186,6 +186,7 @@ fn the_stack_matches_the_in_process_evaluation_episode_for_episode() {
             .iter()
             .map(|e| e["steps"].as_f64().unwrap())
             .collect();
+        let pictures = dir.path().join("pictures");
         let eval = hcswarm(&[
             "eval",
             bundle.to_str().unwrap(),
@@ -195,8 +196,23 @@ fn the_stack_matches_the_in_process_evaluation_episode_for_episode() {
             "7",
             "--safety",
             "--json",
+            "--record",
+            pictures.to_str().unwrap(),
         ]);
         assert_success(&eval);
+        for file in ["", "-trajectory", "-last"] {
+            let ext = match file {
+                "" => "gif",
+                "-trajectory" => "svg",
+                _ => "png",
+            };
+            let path = pictures.join(format!("{task}-3{file}.{ext}"));
+            assert!(
+                std::fs::metadata(&path).is_ok_and(|m| m.len() > 0),
+                "eval --record wrote no {}",
+                path.display()
+            );
+        }
         let reports: serde_json::Value = serde_json::from_slice(&eval.stdout).unwrap();
         let filtered = &reports[1];
         assert_eq!(filtered["safety"], true);

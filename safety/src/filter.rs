@@ -50,12 +50,13 @@ pub struct SafetyConfig {
     /// Nominal commands slower than this fraction of `max_speed` never sidestep (a robot
     /// settling at its goal is not stalled). By default 0.5.
     pub sidestep_min_speed_fraction: f32,
-    /// Hysteresis of the deadlock rule: after this many consecutive sidestepping ticks whose
-    /// mean progress along the nominal direction stayed below
+    /// Hysteresis of the deadlock rule: after this many consecutive sidestepping ticks held
+    /// back by a neighbour (a sidestep no robot holds back, along an obstacle, starts the
+    /// count afresh: it rounds the obstacle) whose mean progress along the nominal stayed below
     /// [`SafetyConfig::sidestep_min_progress_fraction`] of the top speed, the robot stops
     /// sidestepping and settles (a goal it cannot reach, as when a whole team is sent to
     /// one point, would have it orbit for ever), until its nominal direction turns by more
-    /// than 45 degrees or nothing blocks it. 0 turns the hysteresis off. By default 50
+    /// than 45 degrees or no robot blocks it. 0 turns the hysteresis off. By default 50
     /// (5 s at 10 Hz).
     pub sidestep_patience_ticks: u32,
     /// See [`SafetyConfig::sidestep_patience_ticks`]. By default 0.05.
@@ -527,9 +528,18 @@ impl SafetyFilter {
         let mut sidestep = false;
         let nominal_norm = (z_nom[0] * z_nom[0] + z_nom[1] * z_nom[1]).sqrt();
         let progress = (best.z[0] * z_nom[0] + best.z[1] * z_nom[1]) / nominal_norm.max(1e-12);
-        let blocked_by_others = self.rows.iter().any(|r| {
-            !matches!(r.id, ConstraintId::Wall(_)) && r.slack(best.z, best.escape_level) < 1e-3
-        });
+        let held_by = |rows: &[Row], sol: &Solution, robots_only: bool| {
+            rows.iter().any(|r| {
+                let counts = if robots_only {
+                    matches!(r.id, ConstraintId::Neighbour(_) | ConstraintId::Body(_))
+                } else {
+                    !matches!(r.id, ConstraintId::Wall(_))
+                };
+                counts && r.slack(sol.z, sol.escape_level) < 1e-3
+            })
+        };
+        let blocked_by_others = held_by(&self.rows, &best, false);
+        let blocked_by_robots = held_by(&self.rows, &best, true);
         let stalled = c.stall_fraction > 0.0
             && nominal_norm >= c.sidestep_min_speed_fraction as f64
             && progress < c.stall_fraction as f64 * nominal_norm
@@ -541,8 +551,10 @@ impl SafetyFilter {
         if !stalled {
             self.sidesteps = SidestepMemory::default();
         } else if let Some(settled) = self.sidesteps.settled_along {
-            // Settled: stay so while the nominal keeps its direction.
-            if settled[0] * direction[0] + settled[1] * direction[1] < FRAC_1_SQRT_2 {
+            // Settled: stay so while the nominal keeps its direction and the crowd is there.
+            if settled[0] * direction[0] + settled[1] * direction[1] < FRAC_1_SQRT_2
+                || !blocked_by_robots
+            {
                 self.sidesteps = SidestepMemory::default();
             }
         }
@@ -559,7 +571,12 @@ impl SafetyFilter {
                     sidestep = true;
                 }
             }
-            if sidestep && c.sidestep_patience_ticks > 0 {
+            // Only a crowd makes a goal unreachable for good: a sidestep that no robot holds
+            // back slides along an obstacle (or out of a row of robots stuck under one),
+            // turning the same way tick after tick, and rounds it however long it is.
+            if sidestep && !held_by(&self.rows, &best, true) {
+                self.sidesteps = SidestepMemory::default();
+            } else if sidestep && c.sidestep_patience_ticks > 0 {
                 let m = &mut self.sidesteps;
                 m.ticks += 1;
                 m.progress += best.z[0] * direction[0] + best.z[1] * direction[1];

@@ -375,3 +375,47 @@ fn unusable_margins_and_non_unit_rotations_brake() {
         FilterStatus::Braking(BrakeReason::InvalidInput)
     );
 }
+
+#[test]
+fn a_robot_under_a_long_obstacle_slides_round_it_instead_of_settling() {
+    // A goal straight behind a box 2.4 m long: the deadlock rule slides the robot along the
+    // box to its end, far more ticks than the settling window, and round it.
+    let c = SafetyConfig::default();
+    let obstacles = [Obstacle::Box {
+        centre: Point::new(0.0, 0.3),
+        half_extents: Vec2::new(1.2, 0.15),
+    }];
+    let up = std::f32::consts::FRAC_PI_2;
+    let mut here = Point::new(0.0, 0.0);
+    let mut f = SafetyFilter::new(c.clone());
+    let (mut settled, mut sidesteps) = (0, 0);
+    let mut ticks_to_pass = None;
+    for tick in 0..400 {
+        let input = SafetyInput {
+            pose: pose(here.x, here.y, up),
+            nominal: Vec2::new(0.0, c.max_speed),
+            neighbours: &[],
+            obstacles: &obstacles,
+            arena: Some(Arena::square(3.0)),
+            pose_age_margin_m: 0.0,
+        };
+        let out = f.filter(&input);
+        settled += out.settled as u32;
+        sidesteps += out.sidestep as u32;
+        // The projected point moves as commanded; the heading is held for the test.
+        here += out.velocity * 0.1;
+        if here.y > 0.3 + 0.15 + c.body_radius_m {
+            ticks_to_pass = Some(tick);
+            break;
+        }
+    }
+    assert_eq!(settled, 0, "settled under an obstacle");
+    assert!(
+        sidesteps > c.sidestep_patience_ticks,
+        "{sidesteps} sidesteps"
+    );
+    assert!(
+        ticks_to_pass.is_some(),
+        "still under the box at {here:?} after 400 ticks"
+    );
+}

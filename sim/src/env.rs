@@ -133,7 +133,7 @@ impl Env {
         let mut world = World::new(config.arena_half_extent_m, config.calibration);
         world.robots = vec![RobotBody::default(); config.n_agents];
         if config.task == Task::Navigation {
-            world.obstacles = navigation_obstacles(config.arena_half_extent_m).to_vec();
+            world.obstacles = navigation_obstacles(config.arena_half_extent_m);
         }
         let n = config.n_agents;
         let history = config.pose_latency_steps as usize + 2;
@@ -206,7 +206,7 @@ impl Env {
     /// The gaps of the Navigation layout, west to east (empty for other tasks).
     pub fn gaps(&self) -> Vec<Gap> {
         match self.config.task {
-            Task::Navigation => navigation_gaps(self.config.arena_half_extent_m).to_vec(),
+            Task::Navigation => navigation_gaps(self.config.arena_half_extent_m),
             _ => Vec::new(),
         }
     }
@@ -812,49 +812,84 @@ fn path_length(p: Point, target: Point, gaps: &[Gap]) -> f32 {
         .fold(f32::INFINITY, f32::min)
 }
 
-/// Navigation's obstacles for an arena of half-extent `a`: a circle and a box that leave
-/// three gaps of `0.24 a` (0.36 m in the default 3 m arena).
-pub fn navigation_obstacles(a: f32) -> [Obstacle; 2] {
-    let gap = NAVIGATION_GAP * a;
-    let radius = 0.3 * a;
-    let circle_x = -a + gap + radius;
-    let box_left = circle_x + radius + gap;
-    let box_right = a - gap;
-    [
-        Obstacle::Circle {
-            centre: Point::new(circle_x, 0.0),
-            radius,
-        },
-        Obstacle::Box {
-            centre: Point::new(0.5 * (box_left + box_right), 0.0),
-            half_extents: Vec2::new(0.5 * (box_right - box_left), 0.15 * a),
-        },
-    ]
-}
+/// Half-extent of the default arena, the one Navigation's layout is drawn for.
+const NAVIGATION_TILE_HALF_EXTENT: f32 = 1.5;
 
-/// Width of each Navigation gap, as a fraction of the arena half-extent.
+/// Width of each Navigation gap, as a fraction of a layout tile's half-width.
 const NAVIGATION_GAP: f32 = 0.24;
 
-/// Navigation's three gaps for an arena of half-extent `a`, west to east.
-pub fn navigation_gaps(a: f32) -> [Gap; 3] {
-    let gap = NAVIGATION_GAP * a;
-    let radius = 0.3 * a;
-    let circle_x = -a + gap + radius;
-    let width = gap;
-    [
-        Gap {
-            centre: Point::new(-a + 0.5 * gap, 0.0),
-            width,
-        },
-        Gap {
+/// How many copies of Navigation's layout lie side by side in an arena of half-extent `a`:
+/// `round(a / 1.5 m)`, at least one. The default arena and every arena up to 2.25 m (teams up
+/// to 22 robots) hold one; 100 robots' 4.74 m hold three, 1000 robots' 15 m ten.
+pub fn navigation_tiles(a: f32) -> usize {
+    ((a / NAVIGATION_TILE_HALF_EXTENT).round() as usize).max(1)
+}
+
+/// Half-width of one Navigation layout tile in an arena of half-extent `a`: `a / tiles`,
+/// between 0.75 and 1.5 times the default arena's (1.58 m for 100 robots, 1.5 m for 1000), so
+/// the obstacles a robot of a large team meets are about the size of those it trained among.
+pub fn navigation_tile_half_width(a: f32) -> f32 {
+    a / navigation_tiles(a) as f32
+}
+
+/// Navigation's obstacles for an arena of half-extent `a`, west to east: per layout tile
+/// ([`navigation_tiles`], half-width `s`) a circle of radius `0.3 s` and a box `0.3 s` high,
+/// leaving gaps of `0.24 s` (0.36 m in the default 3 m arena, which holds one tile) at the
+/// tile's edges and between the two.
+pub fn navigation_obstacles(a: f32) -> Vec<Obstacle> {
+    let s = navigation_tile_half_width(a);
+    let gap = NAVIGATION_GAP * s;
+    let radius = 0.3 * s;
+    let mut obstacles = Vec::with_capacity(2 * navigation_tiles(a));
+    for i in 0..navigation_tiles(a) {
+        let centre = -a + (2 * i + 1) as f32 * s;
+        let circle_x = centre - s + gap + radius;
+        let box_left = circle_x + radius + gap;
+        let box_right = centre + s - gap;
+        obstacles.push(Obstacle::Circle {
+            centre: Point::new(circle_x, 0.0),
+            radius,
+        });
+        obstacles.push(Obstacle::Box {
+            centre: Point::new(0.5 * (box_left + box_right), 0.0),
+            half_extents: Vec2::new(0.5 * (box_right - box_left), 0.15 * s),
+        });
+    }
+    obstacles
+}
+
+/// Navigation's gaps for an arena of half-extent `a`, west to east: at the west wall, between
+/// each tile's circle and box, between two tiles (the two tiles' edge gaps side by side, one
+/// gap twice as wide) and at the east wall; three in an arena of one tile.
+pub fn navigation_gaps(a: f32) -> Vec<Gap> {
+    let s = navigation_tile_half_width(a);
+    let tiles = navigation_tiles(a);
+    let gap = NAVIGATION_GAP * s;
+    let radius = 0.3 * s;
+    let mut gaps = Vec::with_capacity(2 * tiles + 1);
+    gaps.push(Gap {
+        centre: Point::new(-a + 0.5 * gap, 0.0),
+        width: gap,
+    });
+    for i in 0..tiles {
+        let centre = -a + (2 * i + 1) as f32 * s;
+        let circle_x = centre - s + gap + radius;
+        gaps.push(Gap {
             centre: Point::new(circle_x + radius + 0.5 * gap, 0.0),
-            width,
-        },
-        Gap {
-            centre: Point::new(a - 0.5 * gap, 0.0),
-            width,
-        },
-    ]
+            width: gap,
+        });
+        if i + 1 < tiles {
+            gaps.push(Gap {
+                centre: Point::new(centre + s, 0.0),
+                width: 2.0 * gap,
+            });
+        }
+    }
+    gaps.push(Gap {
+        centre: Point::new(a - 0.5 * gap, 0.0),
+        width: gap,
+    });
+    gaps
 }
 
 #[cfg(test)]
@@ -1234,13 +1269,55 @@ mod tests {
 
     #[test]
     fn navigation_gaps_lie_between_the_obstacles() {
-        let a = 1.5;
-        let obstacles = navigation_obstacles(a);
-        for g in navigation_gaps(a) {
-            for o in &obstacles {
-                let clearance = o.signed_distance(g.centre);
-                assert!(clearance >= 0.5 * g.width - 1e-4, "{g:?} {clearance}");
+        for (a, tiles) in [(1.5, 1), (2.2, 1), (2.4, 2), (4.74, 3), (15.0, 10)] {
+            assert_eq!(navigation_tiles(a), tiles, "{a}");
+            let obstacles = navigation_obstacles(a);
+            let gaps = navigation_gaps(a);
+            assert_eq!(obstacles.len(), 2 * tiles);
+            assert_eq!(gaps.len(), 2 * tiles + 1);
+            let s = navigation_tile_half_width(a);
+            assert!((0.75 * 1.5..=1.5 * 1.5).contains(&s), "{a}: {s}");
+            for g in &gaps {
+                for o in &obstacles {
+                    let clearance = o.signed_distance(g.centre);
+                    assert!(clearance >= 0.5 * g.width - 1e-4, "{a}: {g:?} {clearance}");
+                }
+                assert!(g.centre.x.abs() + 0.5 * g.width <= a + 1e-4, "{a}: {g:?}");
+            }
+            // West to east, every obstacle between two gaps: a robot crossing the obstacles'
+            // line at y = 0 is in a gap or touches an obstacle.
+            for pair in gaps.windows(2) {
+                assert!(pair[0].centre.x < pair[1].centre.x);
+                let between = Point::new(0.5 * (pair[0].centre.x + pair[1].centre.x), 0.0);
+                assert!(
+                    obstacles.iter().any(|o| o.signed_distance(between) < 0.0),
+                    "{a}: nothing between {pair:?}"
+                );
             }
         }
+    }
+
+    #[test]
+    fn one_tile_keeps_the_default_layout() {
+        let a: f32 = 1.5;
+        let [circle, bx] = navigation_obstacles(a)[..] else {
+            panic!("one tile holds two obstacles");
+        };
+        assert_eq!(
+            circle,
+            Obstacle::Circle {
+                centre: Point::new(-a + 0.24 * a + 0.3 * a, 0.0),
+                radius: 0.3 * a,
+            }
+        );
+        let box_left = -a + 0.24 * a + 0.3 * a + 0.3 * a + 0.24 * a;
+        let box_right = a - 0.24 * a;
+        assert_eq!(
+            bx,
+            Obstacle::Box {
+                centre: Point::new(0.5 * (box_left + box_right), 0.0),
+                half_extents: Vec2::new(0.5 * (box_right - box_left), 0.15 * a),
+            }
+        );
     }
 }

@@ -34,7 +34,10 @@ pub mod world;
 
 pub use batch::{BatchedEnv, EpisodeInfo, env_seed};
 pub use config::{DENSITY_TEAM, MAX_AGENTS, TaskConfig, rewards};
-pub use env::{Env, Gap, Prey, StepOutcome, navigation_gaps, navigation_obstacles};
+pub use env::{
+    Env, Gap, Prey, StepOutcome, navigation_gaps, navigation_obstacles, navigation_tile_half_width,
+    navigation_tiles,
+};
 pub use hcswarm_core::Obstacle;
 pub use policy::{LocalPolicy, OraclePolicy, PolicyInput, RandomPolicy, TeamPolicy, run_episode};
 pub use render::{Frame, Recording};

@@ -11,7 +11,7 @@
 //! cooperative policy can win.
 
 use crate::batch::EpisodeInfo;
-use crate::env::Env;
+use crate::env::{Env, navigation_tile_half_width};
 use crate::render::Recording;
 use hcswarm_core::{
     ObservationView, Percept, Point, PoseExt, Task, Vec2, decode_observation, observation_size,
@@ -207,7 +207,7 @@ impl TeamPolicy for LocalPolicy {
 ///
 /// - Rendezvous: every robot drives to the team's minimax centre (the point whose farthest
 ///   robot is nearest), fixed at the start.
-/// - Navigation: the team splits over the three gaps so that the queues finish together;
+/// - Navigation: the team splits over the gaps so that the queues finish together;
 ///   each robot lines up below its gap, drives through, then settles into the target.
 /// - Predator-Prey: the predators spread over evenly spaced directions around the prey and
 ///   close in together once they surround it.
@@ -270,7 +270,7 @@ impl OraclePolicy {
                             let ty = time_via(i, y) + busy[y];
                             tx.total_cmp(&ty)
                         })
-                        .expect("three gaps");
+                        .expect("the layout has gaps");
                     busy[g] += headway;
                     self.gaps[i] = (g, GapPhase::LineUp);
                 }
@@ -293,7 +293,8 @@ impl OraclePolicy {
                 let gap = gaps[g];
                 let target = env.target().expect("navigation has a target");
                 // Line up below the gap, go straight through it, then to the target.
-                let reach = 0.3 * env.config().arena_half_extent_m + 0.1;
+                let reach =
+                    0.3 * navigation_tile_half_width(env.config().arena_half_extent_m) + 0.1;
                 let approach = gap.centre + Vec2::new(0.0, -reach);
                 let exit = gap.centre + Vec2::new(0.0, reach);
                 let phase = match phase {

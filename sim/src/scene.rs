@@ -38,7 +38,7 @@ impl Scene {
     /// (the simulator draws one per episode; on the floor it is where the goal was marked).
     pub fn for_task(config: &TaskConfig, target: Option<TargetPercept>) -> Self {
         let obstacles = match config.task {
-            Task::Navigation => navigation_obstacles(config.arena_half_extent_m).to_vec(),
+            Task::Navigation => navigation_obstacles(config.arena_half_extent_m),
             _ => Vec::new(),
         };
         Self {

@@ -6,8 +6,8 @@ use crate::checkpoint::Checkpoint;
 use crate::trainer::ActingNets;
 use hcswarm_core::{ObservationHistory, Task};
 use hcswarm_sim::{
-    Env, EpisodeStats, FilterCounts, PolicyInput, SafeTeam, TaskConfig, TeamPolicy, run_episode,
-    safety_config,
+    Env, EpisodeStats, FilterCounts, PolicyInput, Recording, SafeTeam, TaskConfig, TeamPolicy,
+    run_episode, safety_config,
 };
 use serde::{Deserialize, Serialize};
 
@@ -41,22 +41,41 @@ pub fn evaluate(
     seed: u64,
     safety: bool,
 ) -> Result<EvalReport, TrainError> {
+    evaluate_recorded(policy, name, config, episodes, seed, safety, false).map(|(report, _)| report)
+}
+
+/// [`evaluate`], also recording the first episode when `record` is set.
+pub fn evaluate_recorded(
+    policy: &mut dyn TeamPolicy,
+    name: &str,
+    config: TaskConfig,
+    episodes: usize,
+    seed: u64,
+    safety: bool,
+    record: bool,
+) -> Result<(EvalReport, Option<Recording>), TrainError> {
     let (task, agents) = (config.task, config.n_agents);
     let mut env = Env::new(config, seed)?;
+    let run_config = env.config().clone();
+    let mut recording = record.then(|| Recording::new(&env));
+    let mut run = |team: &mut dyn TeamPolicy| -> Vec<_> {
+        (0..episodes)
+            .map(|episode| {
+                let rec = recording.as_mut().filter(|_| episode == 0);
+                run_episode(&mut env, &mut *team, rec)
+            })
+            .collect()
+    };
     let mut filter = None;
-    let infos: Vec<_> = if safety {
-        let mut team = SafeTeam::new(policy, safety_config(env.config()));
-        let infos = (0..episodes)
-            .map(|_| run_episode(&mut env, &mut team, None))
-            .collect();
+    let infos = if safety {
+        let mut team = SafeTeam::new(policy, safety_config(&run_config));
+        let infos = run(&mut team);
         filter = Some(team.filter.counts);
         infos
     } else {
-        (0..episodes)
-            .map(|_| run_episode(&mut env, policy, None))
-            .collect()
+        run(policy)
     };
-    Ok(EvalReport {
+    let report = EvalReport {
         policy: name.into(),
         task,
         agents,
@@ -64,7 +83,8 @@ pub fn evaluate(
         safety,
         stats: EpisodeStats::from_episodes(&infos),
         filter,
-    })
+    };
+    Ok((report, recording))
 }
 
 /// A checkpoint's networks acting deterministically (the mean action), all robots in one

@@ -1,5 +1,6 @@
 //! `hcswarm train`, `hcswarm export`, `hcswarm eval` and `hcswarm plot`.
 
+use super::sim::write_pictures;
 use anyhow::{Context, Result, bail};
 use burn::tensor::Device;
 use clap::Args;
@@ -7,7 +8,7 @@ use hcswarm_core::Task;
 use hcswarm_experiment::{bundle_policy, plot_runs};
 use hcswarm_sim::{TaskConfig, TeamPolicy};
 use hcswarm_train::checkpoint::{CHECKPOINT_FILE, Checkpoint};
-use hcswarm_train::eval::{CheckpointPolicy, EvalReport, evaluate};
+use hcswarm_train::eval::{CheckpointPolicy, EvalReport, evaluate, evaluate_recorded};
 use hcswarm_train::export::{BundleId, export_bundle};
 use hcswarm_train::{Algorithm, TrainConfig, UpdateMetrics};
 use indicatif::{ProgressBar, ProgressStyle};
@@ -270,6 +271,13 @@ pub struct EvalArgs {
     /// floor, and report both.
     #[arg(long)]
     pub safety: bool,
+    /// Write the first episode as GIF, SVG trajectory and PNG last frame into this folder
+    /// (the filtered run's with `--safety`).
+    #[arg(long)]
+    pub record: Option<PathBuf>,
+    /// Side of the rendered pictures in pixels.
+    #[arg(long, default_value_t = 360)]
+    pub picture_size: u32,
     /// Print the report as JSON instead of a table.
     #[arg(long)]
     pub json: bool,
@@ -311,17 +319,28 @@ pub fn run_eval(args: EvalArgs) -> Result<()> {
         &[false]
     };
     let mut reports = Vec::new();
+    let mut pictures = Vec::new();
     for &safety in ways {
-        reports.push(evaluate(
+        let record = args.record.is_some() && safety == args.safety;
+        let (report, recording) = evaluate_recorded(
             policy.as_mut(),
             &name,
             config.clone(),
             args.episodes,
             args.seed,
             safety,
-        )?);
+            record,
+        )?;
+        reports.push(report);
+        if let (Some(dir), Some(recording)) = (&args.record, recording) {
+            let stem = format!("{}-{}", config.task, config.n_agents);
+            pictures = write_pictures(&recording, dir, &stem, args.picture_size)?;
+        }
     }
     print_reports(&reports, args.json);
+    for path in pictures {
+        eprintln!("wrote {}", path.display());
+    }
     Ok(())
 }
 

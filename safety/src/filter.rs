@@ -528,18 +528,16 @@ impl SafetyFilter {
         let mut sidestep = false;
         let nominal_norm = (z_nom[0] * z_nom[0] + z_nom[1] * z_nom[1]).sqrt();
         let progress = (best.z[0] * z_nom[0] + best.z[1] * z_nom[1]) / nominal_norm.max(1e-12);
-        let held_by = |rows: &[Row], sol: &Solution, robots_only: bool| {
-            rows.iter().any(|r| {
-                let counts = if robots_only {
-                    matches!(r.id, ConstraintId::Neighbour(_) | ConstraintId::Body(_))
-                } else {
-                    !matches!(r.id, ConstraintId::Wall(_))
-                };
-                counts && r.slack(sol.z, sol.escape_level) < 1e-3
-            })
+        // Whether a row of the kind `of` binds at `sol`.
+        let held_by = |rows: &[Row], sol: &Solution, of: fn(&ConstraintId) -> bool| {
+            rows.iter()
+                .any(|r| of(&r.id) && r.slack(sol.z, sol.escape_level) < 1e-3)
         };
-        let blocked_by_others = held_by(&self.rows, &best, false);
-        let blocked_by_robots = held_by(&self.rows, &best, true);
+        let not_a_wall: fn(&ConstraintId) -> bool = |id| !matches!(id, ConstraintId::Wall(_));
+        let a_robot: fn(&ConstraintId) -> bool =
+            |id| matches!(id, ConstraintId::Neighbour(_) | ConstraintId::Body(_));
+        let blocked_by_others = held_by(&self.rows, &best, not_a_wall);
+        let blocked_by_robots = held_by(&self.rows, &best, a_robot);
         let stalled = c.stall_fraction > 0.0
             && nominal_norm >= c.sidestep_min_speed_fraction as f64
             && progress < c.stall_fraction as f64 * nominal_norm
@@ -574,7 +572,7 @@ impl SafetyFilter {
             // Only a crowd makes a goal unreachable for good: a sidestep that no robot holds
             // back slides along an obstacle (or out of a row of robots stuck under one),
             // turning the same way tick after tick, and rounds it however long it is.
-            if sidestep && !held_by(&self.rows, &best, true) {
+            if sidestep && !held_by(&self.rows, &best, a_robot) {
                 self.sidesteps = SidestepMemory::default();
             } else if sidestep && c.sidestep_patience_ticks > 0 {
                 let m = &mut self.sidesteps;

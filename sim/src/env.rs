@@ -102,6 +102,8 @@ pub struct Env {
     world: World,
     prey: Option<Prey>,
     target: Option<TargetPercept>,
+    /// Navigation's gaps, west to east (empty for other tasks).
+    gaps: Vec<Gap>,
     /// Draws the starts of each episode, and the seed of its `dynamics_rng`.
     starts_rng: ChaCha8Rng,
     /// Draws within an episode (noise, prey waypoints): whatever the policy does, the next
@@ -132,8 +134,10 @@ impl Env {
         config.validate()?;
         let mut world = World::new(config.arena_half_extent_m, config.calibration);
         world.robots = vec![RobotBody::default(); config.n_agents];
+        let mut gaps = Vec::new();
         if config.task == Task::Navigation {
             world.obstacles = navigation_obstacles(config.arena_half_extent_m);
+            gaps = navigation_gaps(config.arena_half_extent_m);
         }
         let n = config.n_agents;
         let history = config.pose_latency_steps as usize + 2;
@@ -141,6 +145,7 @@ impl Env {
             world,
             prey: None,
             target: None,
+            gaps,
             starts_rng: ChaCha8Rng::seed_from_u64(seed),
             rng: ChaCha8Rng::seed_from_u64(0),
             step: 0,
@@ -204,11 +209,8 @@ impl Env {
     }
 
     /// The gaps of the Navigation layout, west to east (empty for other tasks).
-    pub fn gaps(&self) -> Vec<Gap> {
-        match self.config.task {
-            Task::Navigation => navigation_gaps(self.config.arena_half_extent_m),
-            _ => Vec::new(),
-        }
+    pub fn gaps(&self) -> &[Gap] {
+        &self.gaps
     }
 
     /// Control steps taken in the current episode.
@@ -601,8 +603,7 @@ impl Env {
             }
             Task::Navigation => {
                 let t = self.target.expect("navigation has a target");
-                let gaps = navigation_gaps(self.config.arena_half_extent_m);
-                mean(&|r| (path_length(r.position(), t.centre, &gaps) - t.radius).max(0.0))
+                mean(&|r| (path_length(r.position(), t.centre, &self.gaps) - t.radius).max(0.0))
             }
             Task::PredatorPrey => {
                 let prey = self.prey.expect("predator-prey has a prey").position;
@@ -832,27 +833,56 @@ pub fn navigation_tile_half_width(a: f32) -> f32 {
     a / navigation_tiles(a) as f32
 }
 
+/// The measures of Navigation's layout tiles in an arena of half-extent `a`.
+struct Tiles {
+    a: f32,
+    count: usize,
+    /// Half-width of a tile, `s`.
+    half_width: f32,
+    /// Width of a single gap, `0.24 s`.
+    gap: f32,
+    /// The circle's radius, `0.3 s`.
+    radius: f32,
+}
+
+impl Tiles {
+    fn new(a: f32) -> Self {
+        let s = navigation_tile_half_width(a);
+        Self {
+            a,
+            count: navigation_tiles(a),
+            half_width: s,
+            gap: NAVIGATION_GAP * s,
+            radius: 0.3 * s,
+        }
+    }
+
+    /// The x of tile `i`'s centre and of its circle's centre.
+    fn centres(&self, i: usize) -> (f32, f32) {
+        let s = self.half_width;
+        let centre = -self.a + (2 * i + 1) as f32 * s;
+        (centre, centre - s + self.gap + self.radius)
+    }
+}
+
 /// Navigation's obstacles for an arena of half-extent `a`, west to east: per layout tile
 /// ([`navigation_tiles`], half-width `s`) a circle of radius `0.3 s` and a box `0.3 s` high,
 /// leaving gaps of `0.24 s` (0.36 m in the default 3 m arena, which holds one tile) at the
 /// tile's edges and between the two.
 pub fn navigation_obstacles(a: f32) -> Vec<Obstacle> {
-    let s = navigation_tile_half_width(a);
-    let gap = NAVIGATION_GAP * s;
-    let radius = 0.3 * s;
-    let mut obstacles = Vec::with_capacity(2 * navigation_tiles(a));
-    for i in 0..navigation_tiles(a) {
-        let centre = -a + (2 * i + 1) as f32 * s;
-        let circle_x = centre - s + gap + radius;
-        let box_left = circle_x + radius + gap;
-        let box_right = centre + s - gap;
+    let t = Tiles::new(a);
+    let mut obstacles = Vec::with_capacity(2 * t.count);
+    for i in 0..t.count {
+        let (centre, circle_x) = t.centres(i);
+        let box_left = circle_x + t.radius + t.gap;
+        let box_right = centre + t.half_width - t.gap;
         obstacles.push(Obstacle::Circle {
             centre: Point::new(circle_x, 0.0),
-            radius,
+            radius: t.radius,
         });
         obstacles.push(Obstacle::Box {
             centre: Point::new(0.5 * (box_left + box_right), 0.0),
-            half_extents: Vec2::new(0.5 * (box_right - box_left), 0.15 * s),
+            half_extents: Vec2::new(0.5 * (box_right - box_left), 0.15 * t.half_width),
         });
     }
     obstacles
@@ -862,33 +892,21 @@ pub fn navigation_obstacles(a: f32) -> Vec<Obstacle> {
 /// each tile's circle and box, between two tiles (the two tiles' edge gaps side by side, one
 /// gap twice as wide) and at the east wall; three in an arena of one tile.
 pub fn navigation_gaps(a: f32) -> Vec<Gap> {
-    let s = navigation_tile_half_width(a);
-    let tiles = navigation_tiles(a);
-    let gap = NAVIGATION_GAP * s;
-    let radius = 0.3 * s;
-    let mut gaps = Vec::with_capacity(2 * tiles + 1);
-    gaps.push(Gap {
-        centre: Point::new(-a + 0.5 * gap, 0.0),
-        width: gap,
-    });
-    for i in 0..tiles {
-        let centre = -a + (2 * i + 1) as f32 * s;
-        let circle_x = centre - s + gap + radius;
-        gaps.push(Gap {
-            centre: Point::new(circle_x + radius + 0.5 * gap, 0.0),
-            width: gap,
-        });
-        if i + 1 < tiles {
-            gaps.push(Gap {
-                centre: Point::new(centre + s, 0.0),
-                width: 2.0 * gap,
-            });
+    let t = Tiles::new(a);
+    let gap_at = |x: f32, width: f32| Gap {
+        centre: Point::new(x, 0.0),
+        width,
+    };
+    let mut gaps = Vec::with_capacity(2 * t.count + 1);
+    gaps.push(gap_at(-a + 0.5 * t.gap, t.gap));
+    for i in 0..t.count {
+        let (centre, circle_x) = t.centres(i);
+        gaps.push(gap_at(circle_x + t.radius + 0.5 * t.gap, t.gap));
+        if i + 1 < t.count {
+            gaps.push(gap_at(centre + t.half_width, 2.0 * t.gap));
         }
     }
-    gaps.push(Gap {
-        centre: Point::new(a - 0.5 * gap, 0.0),
-        width: gap,
-    });
+    gaps.push(gap_at(a - 0.5 * t.gap, t.gap));
     gaps
 }
 

@@ -130,6 +130,14 @@ fn demo_runs_the_whole_stack_over_zenoh() {
     let steps: u64 = episodes.iter().map(|e| e["steps"].as_u64().unwrap()).sum();
     assert_eq!(summary["robot_ticks"].as_u64().unwrap(), 3 * steps);
     assert_eq!(summary["stopped_robot_ticks"], 0);
+    // Every observation reached the policy server and was answered, in time.
+    let messages = &summary["messages"];
+    assert_eq!(messages["observations_sent"], summary["robot_ticks"]);
+    assert_eq!(messages["received_by_server"], summary["robot_ticks"]);
+    assert_eq!(messages["answered"], summary["robot_ticks"]);
+    assert_eq!(messages["late_answers"], 0);
+    assert_eq!(messages["dropped_by_server"], serde_json::json!({}));
+    assert!(stdout.contains("received by the policy server"), "{stdout}");
     let latency = summary["latency"].as_object().unwrap();
     assert_eq!(latency.len(), 3);
     for stages in latency.values() {
@@ -144,6 +152,40 @@ fn demo_runs_the_whole_stack_over_zenoh() {
             "{names:?}"
         );
     }
+}
+
+#[test]
+fn a_lock_step_demo_of_a_shared_session_repeats_itself() {
+    // Twenty robots share one session and reach the policy server in batches whose size
+    // varies from run to run; the server infers each robot on its own in lock-step, so the
+    // batching cannot change a bit and two runs are the same episode (before, the same seed
+    // ended in 643 and 524 steps).
+    let run = || {
+        let dir = tempfile::tempdir().unwrap();
+        let out = hcswarm(&[
+            "demo",
+            "--agents",
+            "20",
+            "--episodes",
+            "1",
+            "--seed",
+            "3",
+            "--picture-size",
+            "32",
+            "--out",
+            dir.path().to_str().unwrap(),
+        ]);
+        assert_success(&out);
+        let summary: serde_json::Value =
+            serde_json::from_slice(&std::fs::read(dir.path().join("summary.json")).unwrap())
+                .unwrap();
+        assert_eq!(summary["stopped_robot_ticks"], 0, "{summary}");
+        (
+            summary["episodes"].clone(),
+            summary["interventions"].clone(),
+        )
+    };
+    assert_eq!(run(), run());
 }
 
 #[test]

@@ -394,6 +394,37 @@ impl Engine {
         self.manifest.actors
     }
 
+    /// [`Engine::infer`] one robot at a time (batch 1), so each robot's answer depends on
+    /// its own observation and history alone, to the bit: a batched plan's arithmetic can
+    /// differ in the last bit with the batch's size and the robot's row in it (measured on
+    /// the bundled models: 1-16 of 20 actions by up to 2e-7).
+    pub fn infer_each(
+        &self,
+        actor_index: usize,
+        input: &BatchInput<'_>,
+    ) -> Result<BatchOutput, EngineError> {
+        let b = input.batch;
+        if b <= 1 {
+            return self.infer(actor_index, input);
+        }
+        let d = self.manifest.observation.size;
+        let hd = input.history.len() / b;
+        let mut out = BatchOutput::default();
+        for i in 0..b {
+            let one = self.infer(
+                actor_index,
+                &BatchInput {
+                    obs: &input.obs[i * d..(i + 1) * d],
+                    history: &input.history[i * hd..(i + 1) * hd],
+                    batch: 1,
+                },
+            )?;
+            out.actions.extend(one.actions);
+            out.classes.extend(one.classes);
+        }
+        Ok(out)
+    }
+
     /// Runs consensus (when present) then actor `actor_index` on a batch.
     pub fn infer(
         &self,

@@ -54,6 +54,11 @@ pub struct ServerConfig {
     pub max_upload_bytes: usize,
     /// Zenoh endpoints.
     pub zenoh: ZenohEndpoints,
+    /// Infer every robot on its own (batch 1) instead of batching the robots that arrive
+    /// together, so a robot's action depends on its own observation and history alone, to
+    /// the bit, whatever else arrived with it: a lock-step run then repeats itself. Costs
+    /// the batching's throughput. By default off.
+    pub reproducible: bool,
 }
 
 impl ServerConfig {
@@ -69,6 +74,7 @@ impl ServerConfig {
             token: token.to_owned(),
             max_upload_bytes: 64 << 20,
             zenoh: ZenohEndpoints::default(),
+            reproducible: false,
         }
     }
 }
@@ -122,6 +128,7 @@ impl PolicyServer {
             last_observation: Default::default(),
             fault: Default::default(),
             serving: std::sync::atomic::AtomicBool::new(config.failover.is_none()),
+            reproducible: config.reproducible,
         });
         let state = Arc::new(AdminState {
             service: shared.clone(),

@@ -36,7 +36,22 @@ pub enum DropReason {
 }
 
 impl DropReason {
-    fn label(self) -> &'static str {
+    /// Every reason, in declaration order.
+    pub const ALL: [DropReason; 10] = [
+        DropReason::Malformed,
+        DropReason::WireVersion,
+        DropReason::Mismatch,
+        DropReason::NoBundle,
+        DropReason::InferenceError,
+        DropReason::Superseded,
+        DropReason::Overflow,
+        DropReason::TooManyRobots,
+        DropReason::UnknownAgent,
+        DropReason::NonFinite,
+    ];
+
+    /// The reason's label in the `dropped` metric.
+    pub fn label(self) -> &'static str {
         match self {
             DropReason::Malformed => "malformed",
             DropReason::WireVersion => "wire_version",

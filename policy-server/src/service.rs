@@ -139,6 +139,8 @@ pub struct ServiceShared {
     /// Whether answers go out: always without failover; with it, while this server is the
     /// longest-running of the swarm's (a standby computes every answer and holds it).
     pub serving: std::sync::atomic::AtomicBool,
+    /// Infer each robot on its own ([`ServerConfig::reproducible`](crate::ServerConfig)).
+    pub reproducible: bool,
 }
 
 /// A standby's answers younger than this go out when it takes over: the ticks the
@@ -221,6 +223,9 @@ pub struct Worker {
     robot_order: Vec<String>,
     histories: HashMap<String, RobotHistory>,
     publishers: HashMap<String, zenoh::pubsub::Publisher<'static>>,
+    /// Whether the action publishers send express: while this worker answers at most
+    /// [`hcswarm_transport::EXPRESS_UP_TO_ROBOTS`] robots (see [`Worker::publish`]).
+    express: bool,
     /// Each known robot's observation key, declared in this session so Zenoh keeps the
     /// route of its messages instead of matching every one against every key it knows
     /// (without it, the cost per message grew with the swarm: 46 % of a 1000-robot host).
@@ -244,6 +249,7 @@ impl Worker {
             shared,
             session,
             keys,
+            express: hcswarm_transport::express_for(robot_order.len()),
             robot_order,
             histories: HashMap::new(),
             publishers: HashMap::new(),
@@ -393,7 +399,13 @@ impl Worker {
             for _ in &group {
                 self.shared.metrics.hop(Hop::Prepare, prepared);
             }
-            let result = active.engine.infer(
+            let infer = if self.shared.reproducible {
+                Engine::infer_each
+            } else {
+                Engine::infer
+            };
+            let result = infer(
+                &active.engine,
                 actor,
                 &BatchInput {
                     obs: &self.obs,
@@ -508,6 +520,17 @@ impl Worker {
             return;
         }
         if !self.publishers.contains_key(robot) {
+            // Every action publisher follows the swarm's size, not the count when it was
+            // declared: an express message takes a batch of its own, so a swarm whose first
+            // 32 robots kept express publishers burst 32 batches a tick into a 16-batch
+            // queue, and a few milliseconds' stall of the transmit task on a loaded host
+            // dropped a run of 10-24 answers (`demo --agents 100`: 19 robots stopped for a
+            // tick, every observation received and answered). Past the bound they are
+            // declared again, batched.
+            if self.express && !hcswarm_transport::express_for(self.publishers.len() + 1) {
+                self.express = false;
+                self.publishers.clear();
+            }
             let key = match self.keys.robot(robot, RobotTopic::Action) {
                 Ok(k) => k,
                 Err(e) => {
@@ -523,7 +546,7 @@ impl Worker {
                 .congestion_control(zenoh::qos::CongestionControl::Drop)
                 // Sent at once, not held back for batching: a control loop waits on it; for a
                 // large swarm batched with the others of its batch (`express_for`).
-                .express(hcswarm_transport::express_for(self.publishers.len() + 1))
+                .express(self.express)
                 .wait();
             match publisher {
                 Ok(p) => {

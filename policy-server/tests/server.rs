@@ -740,6 +740,62 @@ async fn health_index_and_openapi_describe_the_api() {
 }
 
 #[test]
+fn inferring_each_robot_on_its_own_gives_the_same_bits_whatever_the_batch() {
+    // `reproducible` serving: a robot's answer from a batch of any size and position is
+    // its answer alone, to the bit, consensus and classes included.
+    let dir = tempfile::tempdir().unwrap();
+    let path = fixture(
+        dir.path(),
+        &FixtureSpec::hcmarl("rep", "1", Task::Navigation, 5),
+    );
+    let bundle = read_bundle(&path).unwrap();
+    let engine = Engine::load(&bundle, None).unwrap();
+    let h = bundle.manifest.history;
+    let n = 20;
+    let robots: Vec<ObservationMsg> = (0..n)
+        .map(|i| observation(&format!("r{i}"), 0, i as u64, Task::Navigation))
+        .collect();
+    let obs: Vec<f32> = robots.iter().flat_map(|m| m.obs.clone()).collect();
+    let history: Vec<f32> = robots.iter().flat_map(|m| m.obs.repeat(h)).collect();
+    let d = obs.len() / n;
+    let alone: Vec<_> = (0..n)
+        .map(|i| {
+            engine
+                .infer(
+                    0,
+                    &BatchInput {
+                        obs: &obs[i * d..(i + 1) * d],
+                        history: &history[i * h * d..(i + 1) * h * d],
+                        batch: 1,
+                    },
+                )
+                .unwrap()
+        })
+        .collect();
+    for (lo, hi) in [(0, n), (3, 10), (7, 8)] {
+        let each = engine
+            .infer_each(
+                0,
+                &BatchInput {
+                    obs: &obs[lo * d..hi * d],
+                    history: &history[lo * h * d..hi * h * d],
+                    batch: hi - lo,
+                },
+            )
+            .unwrap();
+        for (k, i) in (lo..hi).enumerate() {
+            let bits = |a: [f32; 2]| a.map(f32::to_bits);
+            assert_eq!(
+                bits(each.actions[k]),
+                bits(alone[i].actions[0]),
+                "robot {i}"
+            );
+            assert_eq!(each.classes[k], alone[i].classes[0], "robot {i}");
+        }
+    }
+}
+
+#[test]
 fn bundles_with_one_actor_per_agent_index_use_each_actor() {
     let dir = tempfile::tempdir().unwrap();
     let mut spec = FixtureSpec::mappo("happo", "1", Task::Navigation, 8);

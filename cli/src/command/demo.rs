@@ -17,7 +17,7 @@ use hcswarm_adapters::{SimAdapter, SimNode, SimNodeConfig, StepMode, default_rob
 use hcswarm_core::{
     EpisodeMsg, RobotTopic, SimStateMsg, StageLatency, StatusMsg, SwarmKeys, Task, WireMessage,
 };
-use hcswarm_policy_server::{PolicyServer, ServerConfig};
+use hcswarm_policy_server::{DropReason, PolicyServer, ServerConfig};
 use hcswarm_runtime::RuntimeConfig;
 use hcswarm_sim::{Env, Frame, Recording, TaskConfig};
 use hcswarm_transport::{ZenohEndpoints, free_loopback_port, open_session};
@@ -222,6 +222,9 @@ fn run_stack(args: &DemoArgs) -> Result<()> {
     server_config.initial_bundle = Some(bundle.clone());
     server_config.admin_addr = "127.0.0.1:0".parse().expect("an address");
     server_config.zenoh = ZenohEndpoints::new(std::slice::from_ref(&hub), &[]);
+    // Lock-step runs repeat themselves: a robot's answer must not depend on which robots
+    // shared its batch (the last bit of a batched plan's arithmetic can).
+    server_config.reproducible = !args.real_time;
     let tokio = tokio::runtime::Runtime::new().context("starting the async runtime")?;
     let server = tokio
         .block_on(PolicyServer::start(server_config))
@@ -411,6 +414,19 @@ fn run_stack(args: &DemoArgs) -> Result<()> {
             }
         }
     }
+    // Where every robot-tick's messages went: a stopped tick is an observation the server
+    // never got, one it dropped (by reason), or an answer that never came back in time.
+    let messages = MessageAccount {
+        observations_sent: reports.iter().map(|r| r.ticks).sum(),
+        received: server.metrics().observations.get(),
+        dropped: DropReason::ALL
+            .iter()
+            .map(|&r| (r.label(), server.metrics().dropped(r)))
+            .filter(|&(_, n)| n > 0)
+            .collect(),
+        answered: server.metrics().actions.get(),
+        late_answers: reports.iter().map(|r| r.late_actions).sum(),
+    };
     tokio.block_on(server.shutdown());
     if let Some(view) = view {
         tokio.block_on(view.shutdown());
@@ -454,6 +470,8 @@ fn run_stack(args: &DemoArgs) -> Result<()> {
         wall.as_secs_f64()
     );
     println!();
+    println!("{messages}");
+    println!();
     println!("Per-stage latency, p50 / p99 / max (us), over every robot's loop:");
     for (robot, status) in &watch.statuses {
         let line: Vec<String> = status
@@ -492,6 +510,13 @@ fn run_stack(args: &DemoArgs) -> Result<()> {
         "robot_ticks": ticks,
         "interventions": interventions,
         "stopped_robot_ticks": stopped,
+        "messages": {
+            "observations_sent": messages.observations_sent,
+            "received_by_server": messages.received,
+            "dropped_by_server": messages.dropped.iter().cloned().collect::<BTreeMap<_, _>>(),
+            "answered": messages.answered,
+            "late_answers": messages.late_answers,
+        },
         "latency": watch.statuses.iter().map(|(r, s)| (r.clone(), s.latency.clone())).collect::<BTreeMap<_, _>>(),
         "wall_s": wall.as_secs_f64(),
     });
@@ -514,6 +539,43 @@ fn run_stack(args: &DemoArgs) -> Result<()> {
         );
     }
     Ok(())
+}
+
+/// The run's message accounting, runtimes' and policy server's counters side by side.
+struct MessageAccount {
+    /// Observations the runtimes published (one per tick).
+    observations_sent: u64,
+    /// Observations the policy server decoded.
+    received: u64,
+    /// Observations the server dropped, by reason (only reasons that occurred).
+    dropped: Vec<(&'static str, u64)>,
+    /// Actions the server published.
+    answered: u64,
+    /// Actions that reached their robot after the tick's deadline.
+    late_answers: u64,
+}
+
+impl std::fmt::Display for MessageAccount {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(
+            f,
+            "messages: {} observations sent, {} received by the policy server",
+            self.observations_sent, self.received
+        )?;
+        if !self.dropped.is_empty() {
+            let reasons: Vec<String> = self
+                .dropped
+                .iter()
+                .map(|(reason, n)| format!("{n} {reason}"))
+                .collect();
+            write!(f, " (dropped: {})", reasons.join(", "))?;
+        }
+        write!(
+            f,
+            ", {} answered, {} answers late",
+            self.answered, self.late_answers
+        )
+    }
 }
 
 /// The first episode as a [`Recording`], from the simulator's published states.

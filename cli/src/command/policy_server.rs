@@ -53,6 +53,12 @@ pub struct PolicyServerArgs {
     /// always answers].
     #[arg(long)]
     pub failover: Option<String>,
+    /// Infer every robot on its own (batch 1) instead of batching the robots that arrive
+    /// together: a robot's action then depends on its own observation and history alone,
+    /// to the bit, so a lock-step run repeats itself; costs the batching's throughput
+    /// [default: off, batched].
+    #[arg(long)]
+    pub reproducible: bool,
 }
 
 impl PolicyServerArgs {
@@ -79,6 +85,7 @@ pub fn run(args: PolicyServerArgs) -> Result<()> {
     config.robots = args.robots;
     config.max_upload_bytes = args.max_upload_mib << 20;
     config.failover = args.failover;
+    config.reproducible = args.reproducible;
     config.zenoh = zenoh;
     let runtime = tokio::runtime::Runtime::new().context("starting the async runtime")?;
     runtime.block_on(async move {

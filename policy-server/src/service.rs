@@ -521,12 +521,12 @@ impl Worker {
         }
         if !self.publishers.contains_key(robot) {
             // Every action publisher follows the swarm's size, not the count when it was
-            // declared: an express message takes a batch of its own, so a swarm whose first
-            // 32 robots kept express publishers burst 32 batches a tick into a 16-batch
-            // queue, and a few milliseconds' stall of the transmit task on a loaded host
-            // dropped a run of 10-24 answers (`demo --agents 100`: 19 robots stopped for a
-            // tick, every observation received and answered). Past the bound they are
-            // declared again, batched.
+            // declared: an express message takes a transmit batch of its own, so a large
+            // swarm whose first robots kept express publishers burst that many batches a
+            // tick into the queue, and a few milliseconds' stall of the transmit task on a
+            // loaded host dropped a run of 10-24 answers (`demo --agents 100`: robots
+            // stopped for a tick, every observation received and answered). Past the bound
+            // they are declared again, batched.
             if self.express && !hcswarm_transport::express_for(self.publishers.len() + 1) {
                 self.express = false;
                 self.publishers.clear();

@@ -69,11 +69,20 @@ pub enum SessionMode {
     Router,
 }
 
+/// Batches in a link's transmit queue for data ([`zenoh_config`]; Zenoh's largest).
+pub const TX_QUEUE_BATCHES: usize = 16;
+
 /// A process that publishes for at most this many robots sends each message express (a
-/// batch of its own, out at once: the lowest latency); beyond, messages are batched, which
-/// for a burst of a thousand robots' messages costs a few writes instead of a thousand
+/// batch of its own, out at once); beyond, messages are batched, which for a burst of a
+/// thousand robots' messages costs a few writes instead of a thousand
 /// (`tests/benches/swarm_scale.rs`: at 1000 robots, CPU 1.80 -> 0.50 cores, p50 88 -> 19 ms).
-pub const EXPRESS_UP_TO_ROBOTS: usize = 32;
+/// Half the transmit queue: a tick's burst of express messages, one batch each, must fit
+/// in it with room for the statuses while the transmit task is not running. At 32 a burst
+/// of 20 overran the queue on a loaded host and dropped observations and answers (four
+/// lock-step 20-robot demos side by side: 5 of 16 runs had robots stopped for a tick);
+/// batching costs little when the link keeps up, since Zenoh batches only under
+/// back-pressure (and holds a message 1 ms at most).
+pub const EXPRESS_UP_TO_ROBOTS: usize = TX_QUEUE_BATCHES / 2;
 
 /// Whether a process publishing for `robots` robots sends express ([`EXPRESS_UP_TO_ROBOTS`]).
 pub fn express_for(robots: usize) -> bool {
@@ -130,7 +139,10 @@ pub fn zenoh_config(endpoints: &ZenohEndpoints) -> zenoh::Result<zenoh::Config> 
     // below a 50 ms action deadline, keep those, and the bursts of a process that publishes
     // for hundreds of robots at once (the node's percepts, a fleet's observations: 4 batches
     // dropped 4 % of a 1000-robot swarm's messages); a link that is really stalled still drops.
-    config.insert_json5("transport/link/tx/queue/size/data", "16")?;
+    config.insert_json5(
+        "transport/link/tx/queue/size/data",
+        &TX_QUEUE_BATCHES.to_string(),
+    )?;
     config.insert_json5(
         "transport/link/tx/queue/congestion_control/drop/wait_before_drop",
         &DROP_WAIT_US.to_string(),

@@ -154,8 +154,21 @@ fn demo_runs_the_whole_stack_over_zenoh() {
     }
 }
 
+/// Taken by the tests whose robots run on the wall clock (the failover tests) and by the
+/// heaviest lock-step run, so they never share the cores: a 20-robot lock-step demo takes
+/// both of a 2-core CI machine's for seconds, and a real-time robot beside it missed a
+/// percept and stopped for a tick.
+static WALL_CLOCK: std::sync::Mutex<()> = std::sync::Mutex::new(());
+
+fn wall_clock_turn() -> std::sync::MutexGuard<'static, ()> {
+    WALL_CLOCK
+        .lock()
+        .unwrap_or_else(std::sync::PoisonError::into_inner)
+}
+
 #[test]
 fn a_lock_step_demo_of_a_shared_session_repeats_itself() {
+    let _turn = wall_clock_turn();
     // Twenty robots share one session and reach the policy server in batches whose size
     // varies from run to run; the server infers each robot on its own in lock-step, so the
     // batching cannot change a bit and two runs are the same episode (before, the same seed
@@ -980,6 +993,7 @@ fn a_killed_policy_server_fails_over_under_the_swarms_acl() {
 }
 
 fn kill_the_serving_policy_server(pki: Option<&std::path::Path>) {
+    let _turn = wall_clock_turn();
     let port = std::net::TcpListener::bind("127.0.0.1:0")
         .unwrap()
         .local_addr()

@@ -513,7 +513,7 @@ fn run_stack(args: &DemoArgs) -> Result<()> {
         "messages": {
             "observations_sent": messages.observations_sent,
             "received_by_server": messages.received,
-            "dropped_by_server": messages.dropped.iter().cloned().collect::<BTreeMap<_, _>>(),
+            "dropped_by_server": &messages.dropped,
             "answered": messages.answered,
             "late_answers": messages.late_answers,
         },
@@ -548,7 +548,7 @@ struct MessageAccount {
     /// Observations the policy server decoded.
     received: u64,
     /// Observations the server dropped, by reason (only reasons that occurred).
-    dropped: Vec<(&'static str, u64)>,
+    dropped: BTreeMap<&'static str, u64>,
     /// Actions the server published.
     answered: u64,
     /// Actions that reached their robot after the tick's deadline.

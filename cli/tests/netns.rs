@@ -3,8 +3,12 @@
 //! server in the second; the simulator node and three robots' runtimes (one process) in the
 //! third, every process a Zenoh client of the router. The task completes without a
 //! collision; cutting the policy server's link stops every robot within a tick and its
-//! action deadline, and restoring it resumes them. With `tc netem` (when the kernel has it),
-//! the same with 20 ms delay and 1 % loss on that link.
+//! action deadline, and restoring it resumes them. The second test does the same with 20 ms
+//! delay and 1 % loss each way on that link: `tc netem` where the kernel has it; where it
+//! has not (this development host), 1 % of the link's packets dropped by nftables at each
+//! veth end, and the 20 ms each way added by a relay in the server's namespace that holds
+//! every byte 20 ms before it goes on to the veth (the server and the ping's echo connect
+//! through it).
 //!
 //! Needs root (CI runs as root); skips, saying so, otherwise. The namespaces are deleted
 //! even when the test fails.
@@ -94,8 +98,9 @@ impl Net {
         ]));
     }
 
-    /// 20 ms delay and 1 % loss each way on the server's link; false without netem.
-    fn impair_server_link(&self) -> bool {
+    /// 20 ms delay and 1 % loss each way on the server's link by `tc netem`; false where
+    /// the kernel has no netem.
+    fn netem_server_link(&self) -> bool {
         [("r", "s"), ("s", "r")].iter().all(|(a, b)| {
             Command::new("ip")
                 .args(["netns", "exec", &self.ns(a), "tc", "qdisc", "add", "dev"])
@@ -105,6 +110,57 @@ impl Net {
                 .status()
                 .is_ok_and(|s| s.success())
         })
+    }
+
+    /// 1 % of the packets arriving at each end of the server's link dropped by nftables
+    /// (a netdev ingress chain); false without `nft` or nf_tables.
+    fn drop_on_server_link(&self) -> bool {
+        [("r", "s"), ("s", "r")].iter().all(|(a, b)| {
+            let table = format!(
+                "table netdev impair {{\n chain lossy {{\n  type filter hook ingress device {} priority 0;\n  numgen random mod 100 < 1 counter drop\n }}\n}}\n",
+                self.link(a, b)
+            );
+            let Ok(mut nft) = Command::new("ip")
+                .args(["netns", "exec", &self.ns(a), "nft", "-f", "-"])
+                .stdin(Stdio::piped())
+                .stderr(Stdio::null())
+                .spawn()
+            else {
+                return false;
+            };
+            let written = std::io::Write::write_all(&mut nft.stdin.take().unwrap(), table.as_bytes());
+            nft.wait().is_ok_and(|s| s.success()) && written.is_ok()
+        })
+    }
+
+    /// The packets nftables dropped on the server's link, both ends.
+    fn dropped_on_server_link(&self) -> u64 {
+        [("r", "s"), ("s", "r")]
+            .iter()
+            .map(|(a, _)| {
+                let out = Command::new("ip")
+                    .args([
+                        "netns",
+                        "exec",
+                        &self.ns(a),
+                        "nft",
+                        "list",
+                        "table",
+                        "netdev",
+                    ])
+                    .arg("impair")
+                    .output()
+                    .unwrap();
+                let text = String::from_utf8_lossy(&out.stdout);
+                let at = text.find("packets ").expect("the drop counter") + "packets ".len();
+                text[at..]
+                    .split_whitespace()
+                    .next()
+                    .unwrap()
+                    .parse::<u64>()
+                    .unwrap()
+            })
+            .sum()
     }
 }
 
@@ -220,20 +276,71 @@ fn zenoh_ping_child() {
     );
 }
 
+/// The relay that delays the server's link where there is no netem (`relay LISTEN TARGET`):
+/// every connection to LISTEN is joined to TARGET, and every chunk read either way is
+/// written on 20 ms after it was read, in order.
+#[test]
+fn delay_relay_child() {
+    use std::io::{Read, Write};
+    use std::net::{TcpListener, TcpStream};
+    let Ok(role) = std::env::var(RELAY_ENV) else {
+        return;
+    };
+    let (listen, target) = role.split_once(' ').unwrap();
+    let listener = TcpListener::bind(listen).unwrap();
+    println!("relaying");
+    let pipe = |mut from: TcpStream, mut to: TcpStream| {
+        let (tx, rx) = mpsc::channel::<(Instant, Vec<u8>)>();
+        std::thread::spawn(move || {
+            let mut buffer = vec![0u8; 64 * 1024];
+            while let Ok(n @ 1..) = from.read(&mut buffer) {
+                if tx
+                    .send((Instant::now() + RELAY_DELAY, buffer[..n].to_vec()))
+                    .is_err()
+                {
+                    break;
+                }
+            }
+        });
+        std::thread::spawn(move || {
+            for (due, bytes) in rx {
+                std::thread::sleep(due.saturating_duration_since(Instant::now()));
+                if to.write_all(&bytes).is_err() {
+                    break;
+                }
+            }
+            let _ = to.shutdown(std::net::Shutdown::Write);
+        });
+    };
+    for near in listener.incoming() {
+        let Ok(near) = near else { continue };
+        let Ok(far) = TcpStream::connect(target) else {
+            continue;
+        };
+        for stream in [&near, &far] {
+            stream.set_nodelay(true).unwrap();
+        }
+        pipe(near.try_clone().unwrap(), far.try_clone().unwrap());
+        pipe(far, near);
+    }
+}
+
+const RELAY_ENV: &str = "HCSWARM_NETNS_RELAY";
+const RELAY_DELAY: Duration = Duration::from_millis(20);
+
 /// Runs this test binary's ping child in namespace `ns`.
 fn raw_child(ns: &str, role: &str) -> Proc {
+    test_child(ns, "zenoh_ping_child", ROLE_ENV, role)
+}
+
+/// Runs this test binary's `test` alone in namespace `ns`, with `env` set to `role`.
+fn test_child(ns: &str, test: &str, env: &str, role: &str) -> Proc {
     let mut command = Command::new("ip");
     command
         .args(["netns", "exec", ns])
         .arg(std::env::current_exe().unwrap())
-        .args([
-            "--exact",
-            "zenoh_ping_child",
-            "--nocapture",
-            "--test-threads",
-            "1",
-        ])
-        .env(ROLE_ENV, role);
+        .args(["--exact", test, "--nocapture", "--test-threads", "1"])
+        .env(env, role);
     Proc::start(command)
 }
 
@@ -260,11 +367,36 @@ fn swarm_over_namespaces(impaired: bool) {
         eprintln!("skipped: this host cannot make network namespaces (ip netns add failed)");
         return;
     };
-    // With 20 ms each way the policy's round trip is about 45 ms: the deadline leaves room.
-    let deadline_ms = if impaired { "120" } else { "50" };
-    if impaired && !net.impair_server_link() {
-        eprintln!("skipped: this kernel has no netem queueing discipline (sch_netem)");
-        return;
+    // With 20 ms each way the policy's round trip is about 42 ms: 80 ms leaves it room and
+    // stays under the 100 ms control period, so a robot that gives up on an action still
+    // sends its stop within the node's tick.
+    let deadline_ms = if impaired { "80" } else { "50" };
+    // Where the server's side reaches the router: directly, or through the delaying relay.
+    let mut server_router = "tcp/10.201.1.1:7447";
+    let mut relay = None;
+    let mut impairment = "";
+    if impaired {
+        if net.netem_server_link() {
+            impairment = "tc netem";
+        } else if net.drop_on_server_link() {
+            let mut child = test_child(
+                &net.ns("s"),
+                "delay_relay_child",
+                RELAY_ENV,
+                "127.0.0.1:7448 10.201.1.1:7447",
+            );
+            child.wait_until("the relay", 30, |l| {
+                l.iter().any(|l| l.contains("relaying"))
+            });
+            relay = Some(child);
+            server_router = "tcp/127.0.0.1:7448";
+            impairment = "nftables loss and a delaying relay (no netem in this kernel)";
+        } else {
+            eprintln!(
+                "skipped: this kernel has no netem (sch_netem) and nftables is missing (apt-get install nftables)"
+            );
+            return;
+        }
     }
     let bundle = concat!(
         env!("CARGO_MANIFEST_DIR"),
@@ -272,7 +404,7 @@ fn swarm_over_namespaces(impaired: bool) {
     );
     let repository = tempfile::tempdir().unwrap();
     let log = ["--log", "warn,hcswarm=info,hcswarm_runtime=info"];
-    let client = |router: &'static str| {
+    let client = |router: &'static str| -> [&'static str; 6] {
         [
             "--swarm",
             "nn",
@@ -293,7 +425,7 @@ fn swarm_over_namespaces(impaired: bool) {
         .into_iter()
         .chain(["--admin", "127.0.0.1:0", "--repository"])
         .chain([repository.path().to_str().unwrap()])
-        .chain(client("tcp/10.201.1.1:7447"))
+        .chain(client(server_router))
         .chain(log)
         .collect();
     let mut server = in_namespace(&net.ns("s"), &server_args);
@@ -301,7 +433,7 @@ fn swarm_over_namespaces(impaired: bool) {
         l.iter().any(|l| l.contains("serving"))
     });
     // The raw baseline over the same hops, in the same run: robots' side to server's side.
-    let mut echo = raw_child(&net.ns("s"), "echo tcp/10.201.1.1:7447");
+    let mut echo = raw_child(&net.ns("s"), &format!("echo {server_router}"));
     echo.wait_until("the echo", 30, |l| l.iter().any(|l| l.contains("echoing")));
     let mut ping = raw_child(&net.ns("b"), "ping tcp/10.201.2.1:7447");
     ping.wait_until("the pings", 90, |l| l.iter().any(|l| l.contains("PING ")));
@@ -328,52 +460,69 @@ fn swarm_over_namespaces(impaired: bool) {
         .collect();
     let mut runtimes = in_namespace(&net.ns("b"), &runtime_args);
     // Let the robots drive a while, then cut the policy server's link for 2 s.
+    let started = now_of_day();
     std::thread::sleep(Duration::from_secs(6));
-    runtimes.pump();
-    let stops_before = runtimes
-        .seen
-        .iter()
-        .filter(|l| l.contains("stopped:"))
-        .count();
     let cut = now_of_day();
     net.set_server_link(false);
+    // A robot's line `what` stamped at or after `since` (lost packets stop robots before).
+    let seen_since = |lines: &[String], r: &str, what: &str, since: f64| {
+        lines
+            .iter()
+            .find(|l| {
+                l.contains(what)
+                    && l.contains(&format!("robot={r}"))
+                    && stamp_of_day(l).is_some_and(|t| t >= since)
+            })
+            .cloned()
+    };
     runtimes.wait_until("every robot stopping", 10, |lines| {
-        ROBOTS.iter().all(|r| {
-            lines
-                .iter()
-                .any(|l| l.contains("stopped: no action") && l.contains(&format!("robot={r}")))
-        })
+        ROBOTS
+            .iter()
+            .all(|r| seen_since(lines, r, "stopped: no action", cut).is_some())
     });
     std::thread::sleep(Duration::from_secs(2));
+    let restored = now_of_day();
     net.set_server_link(true);
     runtimes.wait_until("every robot running again", 30, |lines| {
-        ROBOTS.iter().all(|r| {
-            lines
-                .iter()
-                .any(|l| l.contains(" running") && l.contains(&format!("robot={r}")))
-        })
+        ROBOTS
+            .iter()
+            .all(|r| seen_since(lines, r, " running", restored).is_some())
     });
     let node_out = node.finish(180);
     runtimes.signal("-INT");
     let runtime_out = runtimes.finish(30);
     server.signal("-INT");
     router.signal("-INT");
+    drop(relay);
 
-    assert_eq!(
-        stops_before,
-        0,
-        "no robot stopped before the cut:\n{}",
-        runtime_out.join("\n")
-    );
+    // Before the cut: on a clean link no robot stops; through 1 % loss over TCP a lost
+    // segment holds the link until it is sent again (a few hundred ms), and the robots
+    // waiting on it stop for those ticks, but they drive most of the time.
+    for r in ROBOTS {
+        let stopped = stopped_seconds(&runtime_out, r, started, cut);
+        let most = if impaired {
+            0.25 * (cut - started)
+        } else {
+            0.0
+        };
+        assert!(
+            stopped <= most,
+            "{r} stood {stopped:.2} s of the {:.1} s before the cut (at most {most:.2}):\n{}",
+            cut - started,
+            runtime_out.join("\n")
+        );
+        println!(
+            "{r} stood {:.0} ms of the {:.1} s before the cut",
+            stopped * 1000.0,
+            cut - started
+        );
+    }
     // The first tick after the cut waits one action deadline: at most a control period
     // (100 ms) for that tick, its deadline, and 50 ms of logging and scheduling.
     let bound = 0.1 + deadline_ms.parse::<f64>().unwrap() / 1000.0 + 0.05;
     for r in ROBOTS {
-        let line = runtime_out
-            .iter()
-            .find(|l| l.contains("stopped: no action") && l.contains(&format!("robot={r}")))
-            .unwrap();
-        let after = stamp_of_day(line).unwrap() - cut;
+        let line = seen_since(&runtime_out, r, "stopped: no action", cut).unwrap();
+        let after = stamp_of_day(&line).unwrap() - cut;
         assert!(
             (0.0..=bound).contains(&after),
             "{r} stopped {after:.3} s after the cut (bound {bound} s): {line}"
@@ -383,14 +532,18 @@ fn swarm_over_namespaces(impaired: bool) {
     let (row, cells) = first_episode(&node_out);
     assert_eq!(cells[3], "true", "completed: {row}");
     assert_eq!(cells[4], "0", "no collision: {row}");
-    println!(
-        "{row} (deadline {deadline_ms} ms{})",
-        if impaired {
-            ", 20 ms delay and 1 % loss"
+    if impaired {
+        let dropped = if impairment == "tc netem" {
+            String::new()
         } else {
-            ""
-        }
-    );
+            format!(", {} packets dropped", net.dropped_on_server_link())
+        };
+        println!(
+            "{row} (deadline {deadline_ms} ms, 20 ms delay and 1 % loss each way by {impairment}{dropped})"
+        );
+    } else {
+        println!("{row} (deadline {deadline_ms} ms)");
+    }
     // The policy's round trip through the router (observation out to action in, inference
     // included) against the raw ping-pong over the same hops.
     let robot0 = runtime_out
@@ -405,6 +558,29 @@ fn swarm_over_namespaces(impaired: bool) {
         policy50 / raw50,
         policy99 / raw99
     );
+}
+
+/// Seconds robot `r` stood stopped between `from` and `to` (seconds of the day), by its
+/// `stopped:` and `running` lines.
+fn stopped_seconds(lines: &[String], r: &str, from: f64, to: f64) -> f64 {
+    let mut since = None;
+    let mut total = 0.0;
+    for line in lines.iter().filter(|l| l.contains(&format!("robot={r}"))) {
+        let Some(at) = stamp_of_day(line) else {
+            continue;
+        };
+        if at >= to {
+            break;
+        }
+        if line.contains("stopped:") && since.is_none() {
+            since = Some(at.max(from));
+        } else if line.contains(" running")
+            && let Some(s) = since.take()
+        {
+            total += (at - s).max(0.0);
+        }
+    }
+    total + since.map_or(0.0, |s| (to - s).max(0.0))
 }
 
 fn not_root() -> bool {

@@ -208,10 +208,14 @@ fn the_stack_matches_the_in_process_evaluation_episode_for_episode() {
     // tolerance is zero: lock-step makes the stack deterministic as long as no robot was
     // stopped for a missed action deadline (1 s here), which the summary reports. The HC-MARL
     // bundle checks the consensus path too: the server's histories (one per robot, restarted
-    // by each new episode) against eval's.
-    for (task, bundle) in [
-        ("navigation", "mappo-navigation-3/3"),
-        ("rendezvous", "hcmarl-rendezvous-3/1"),
+    // by each new episode) against eval's. Eleven robots on one session check a crowd, where
+    // the filter acts on most ticks and a last-bit difference in the wheel commands would
+    // grow into another episode (it did, 377 steps against 388, before the runtime took the
+    // simulator's path from filtered velocity to wheels).
+    for (task, bundle, agents, episodes) in [
+        ("navigation", "mappo-navigation-3/3", "3", "3"),
+        ("rendezvous", "hcmarl-rendezvous-3/1", "3", "3"),
+        ("navigation", "mappo-navigation-3/3", "11", "1"),
     ] {
         let bundle = std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
             .join("../models")
@@ -225,8 +229,10 @@ fn the_stack_matches_the_in_process_evaluation_episode_for_episode() {
             bundle.to_str().unwrap(),
             "--out",
             dir.path().to_str().unwrap(),
+            "--agents",
+            agents,
             "--episodes",
-            "3",
+            episodes,
             "--seed",
             "7",
         ]);
@@ -245,8 +251,10 @@ fn the_stack_matches_the_in_process_evaluation_episode_for_episode() {
         let eval = hcswarm(&[
             "eval",
             bundle.to_str().unwrap(),
+            "--agents",
+            agents,
             "--episodes",
-            "3",
+            episodes,
             "--seed",
             "7",
             "--safety",
@@ -261,7 +269,7 @@ fn the_stack_matches_the_in_process_evaluation_episode_for_episode() {
                 "-trajectory" => "svg",
                 _ => "png",
             };
-            let path = pictures.join(format!("{task}-3{file}.{ext}"));
+            let path = pictures.join(format!("{task}-{agents}{file}.{ext}"));
             assert!(
                 std::fs::metadata(&path).is_ok_and(|m| m.len() > 0),
                 "eval --record wrote no {}",
@@ -275,7 +283,12 @@ fn the_stack_matches_the_in_process_evaluation_episode_for_episode() {
         assert_eq!(
             mean,
             filtered["steps_mean"].as_f64().unwrap(),
-            "{task}: stack {stack:?} vs {filtered}"
+            "{task}, {agents} robots: stack {stack:?} vs {filtered}"
+        );
+        // The filters stepped in as often.
+        assert_eq!(
+            summary["interventions"], filtered["filter"]["interventions"],
+            "{task}, {agents} robots: {summary} vs {filtered}"
         );
         assert_eq!(filtered["success_rate"], 1.0, "{task}");
     }

@@ -99,10 +99,13 @@ impl Calibration {
         if largest <= self.max_wheel_speed_steps {
             return wheels;
         }
-        let k = self.max_wheel_speed_steps / largest;
+        // Clamped after scaling: the product can round past the limit by a bit, and a
+        // command saturated twice (the runtime, then the simulator) must not change.
+        let limit = self.max_wheel_speed_steps;
+        let k = limit / largest;
         WheelSpeeds {
-            left: wheels.left * k,
-            right: wheels.right * k,
+            left: (wheels.left * k).clamp(-limit, limit),
+            right: (wheels.right * k).clamp(-limit, limit),
         }
     }
 
@@ -262,8 +265,10 @@ mod tests {
             l in -5000.0f32..5000.0, r in -5000.0f32..5000.0
         ) {
             let s = C.saturate(WheelSpeeds { left: l, right: r });
-            proptest::prop_assert!(s.left.abs() <= 1000.0 + 1e-2);
-            proptest::prop_assert!(s.right.abs() <= 1000.0 + 1e-2);
+            proptest::prop_assert!(s.left.abs() <= 1000.0 && s.right.abs() <= 1000.0);
+            // Saturating again changes nothing, to the bit: the simulator saturates the
+            // command a runtime already saturated.
+            proptest::prop_assert_eq!(C.saturate(s), s);
             // Same ratio: the cross product of (l, r) and (sl, sr) vanishes.
             let cross = l * s.right - r * s.left;
             proptest::prop_assert!(cross.abs() <= 1e-3 * (l.abs() + r.abs()) * 1000.0 + 1e-3);

@@ -690,7 +690,12 @@ impl Runtime {
         });
         self.report.interventions += out.intervened as u64;
         self.metrics.interventions.inc_by(out.intervened as u64);
-        out.wheels(&p.pose, c.projection_distance_m, &c.calibration)
+        // The filtered velocity as a policy action, then that action's wheel speeds: the
+        // path the simulator takes for an action, so a robot runs bit for bit what
+        // `hcswarm eval --safety` evaluated (a direct velocity-to-wheels conversion differs in
+        // the last bit, and a crowd of robots amplifies that into another episode).
+        c.calibration
+            .action_to_wheels(out.action(&p.pose, top_speed), c.projection_distance_m)
     }
 
     /// The bodies the filter keeps clear of. Every pose is as old as the adapter says, and

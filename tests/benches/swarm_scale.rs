@@ -6,8 +6,10 @@
 //! Each team size runs in a child process of its own (this binary again), so memory and
 //! threads do not carry over. Figures per size: sense -> wheels p50 / p99 (the runtimes'
 //! `total` stage: percept stamp to wheel command out, merged over every robot), the share of
-//! robot-ticks stopped (no action within the 50 ms deadline, or no fresh percept), the
-//! node's late ticks (a robot's command missing when the tick came), collisions, CPU in
+//! robot-ticks stopped (no action within the 50 ms deadline, or no fresh percept), over the
+//! whole run and after its first 2 s (the start-up, while Zenoh builds the routes of every
+//! new key: each robot's status, sent once a second, says how many it had stopped by
+//! then), the node's late ticks (a robot's command missing when the tick came), collisions, CPU in
 //! cores (of this host's), resident memory per robot (the process's growth from before the
 //! runtimes start, over the team), and messages per second (percepts, observations,
 //! actions and wheel commands counted from the reports, plus the node's states).
@@ -17,15 +19,16 @@
 //! control per size, 30 by default).
 
 use hcswarm_adapters::{RobotAdapter, SimAdapter, SimNode, SimNodeConfig, StepMode};
-use hcswarm_core::{SimStateMsg, Task, WireMessage};
+use hcswarm_core::{SimStateMsg, StatusMsg, Task, WireMessage};
 use hcswarm_policy_server::{PolicyServer, ServerConfig};
 use hcswarm_runtime::{RuntimeConfig, Stage, run_fleet};
 use hcswarm_sim::TaskConfig;
 use hcswarm_transport::{ZenohEndpoints, free_loopback_port, open_session};
 use hdrhistogram::Histogram;
+use std::collections::HashMap;
 use std::path::Path;
-use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 use zenoh::Wait;
 
@@ -48,9 +51,9 @@ fn main() {
         seconds()
     );
     println!(
-        "| robots | ticks | sense->wheels p50 | p99 | stopped robot-ticks | late node ticks | collisions | CPU (cores) | RSS per robot | messages/s |"
+        "| robots | ticks | sense->wheels p50 | p99 | stopped robot-ticks | after the first 2 s | late node ticks | collisions | CPU (cores) | RSS per robot | messages/s |"
     );
-    println!("|---|---|---|---|---|---|---|---|---|---|");
+    println!("|---|---|---|---|---|---|---|---|---|---|---|");
     let mut stages = Vec::new();
     for n in sizes {
         let out = std::process::Command::new(std::env::current_exe().unwrap())
@@ -82,6 +85,9 @@ fn main() {
         println!("{row}");
     }
 }
+
+/// Ticks of the start-up (2 s at 10 Hz), counted apart from the steady state.
+const START_UP_TICKS: u64 = 20;
 
 /// Marks the child's line of per-stage latencies.
 const STAGES: &str = "stages:";
@@ -155,9 +161,23 @@ fn child(n: usize) {
         })
         .wait()
         .unwrap();
+    // Each robot's newest status (ticks and stopped ticks so far), for the start-up's share.
+    let newest: Arc<Mutex<HashMap<String, (u64, u64)>>> = Arc::default();
+    let sink = newest.clone();
+    let _statuses = watcher
+        .declare_subscriber(format!("hcswarm/{SWARM}/robot/*/status"))
+        .callback(move |s| {
+            if let Ok(m) = StatusMsg::from_bytes(&s.payload().to_bytes()) {
+                let mut newest = sink.lock().unwrap();
+                newest.insert(m.robot, (m.ticks, m.stopped_ticks));
+            }
+        })
+        .wait()
+        .unwrap();
     let before = rss();
     let session = open_session(&peer()).unwrap();
     let stop = AtomicBool::new(false);
+    let start_up: Mutex<HashMap<String, (u64, u64)>> = Mutex::default();
     let never = AtomicBool::new(false);
     let (node_report, outcomes, steady) = std::thread::scope(|scope| {
         let fleet = scope.spawn(|| {
@@ -178,6 +198,13 @@ fn child(n: usize) {
             std::thread::sleep(Duration::from_millis(20));
         }
         let (cpu0, t0, resident) = (cpu_time(), Instant::now(), rss());
+        // The first 2 s of ticks: what every robot had stopped by then, by its statuses
+        // (one a second each, so up to a second later).
+        while states.load(Ordering::Relaxed) < START_UP_TICKS && !node.is_finished() {
+            std::thread::sleep(Duration::from_millis(20));
+        }
+        std::thread::sleep(Duration::from_millis(1100));
+        *start_up.lock().unwrap() = newest.lock().unwrap().clone();
         let report = node.join().unwrap().expect("the node runs");
         let steady = (cpu_time() - cpu0, t0.elapsed(), resident);
         stop.store(true, Ordering::Relaxed);
@@ -190,11 +217,20 @@ fn child(n: usize) {
             .unwrap();
     let mut per_stage = Stage::ALL.map(|_| total.clone());
     let (mut robot_ticks, mut stopped, mut failed) = (0u64, 0u64, 0usize);
+    let start_up = start_up.into_inner().unwrap();
+    let (mut later_ticks, mut later_stopped) = (0u64, 0u64);
     for outcome in &outcomes {
         match (&outcome.result, &outcome.latencies) {
             (Ok(report), Some(latencies)) => {
                 robot_ticks += report.ticks;
                 stopped += report.stopped_ticks + report.sense_failures;
+                // A robot without a status by then counts whole; its sensing failures (a
+                // status does not count them) all count as later, so this share is an upper
+                // bound.
+                let (ticks0, stopped0) = start_up.get(&outcome.robot).copied().unwrap_or((0, 0));
+                later_ticks += report.ticks.saturating_sub(ticks0);
+                later_stopped +=
+                    report.stopped_ticks.saturating_sub(stopped0) + report.sense_failures;
                 total.add(latencies.histogram(Stage::Total)).unwrap();
                 for (h, stage) in per_stage.iter_mut().zip(Stage::ALL) {
                     h.add(latencies.histogram(stage)).unwrap();
@@ -211,10 +247,11 @@ fn child(n: usize) {
     let messages = (node_ticks * n as u64 + 3 * robot_ticks + node_ticks) as f64;
     let run_s = node_ticks as f64 * f64::from(task.control_period_s);
     println!(
-        "| {n} | {node_ticks} | {:.1} ms | {:.1} ms | {:.3} % | {} | {} | {:.2} | {:.0} KiB | {:.0} |",
+        "| {n} | {node_ticks} | {:.1} ms | {:.1} ms | {:.3} % | {:.3} % | {} | {} | {:.2} | {:.0} KiB | {:.0} |",
         total.value_at_quantile(0.5) as f64 / 1000.0,
         total.value_at_quantile(0.99) as f64 / 1000.0,
         100.0 * stopped as f64 / robot_ticks.max(1) as f64,
+        100.0 * later_stopped as f64 / later_ticks.max(1) as f64,
         node_report.late_ticks,
         episode.collisions,
         cpu.as_secs_f64() / wall.as_secs_f64(),

@@ -357,8 +357,13 @@ pub fn soak(config: &SoakConfig) -> SoakReport {
             let mut streak: Vec<Option<(Instant, bool)>> = vec![None; ROBOTS];
             while !over.load(Ordering::Relaxed) {
                 for (i, s) in streak.iter_mut().enumerate() {
-                    let moving = emulator.wheels(i) != hcswarm_core::WheelSpeeds::STOP;
-                    let stale = emulator.command_age(i).is_some_and(|a| a > WATCHDOG);
+                    // Speeds and age at one instant. The firmware's watchdog counts from
+                    // when it applied the command, a few microseconds after the command
+                    // arrived (the age counts from arrival): 1 ms covers that gap, far
+                    // below this watcher's 5 ms sampling (a CI run once saw 1 ms without).
+                    let (wheels, age) = emulator.wheels_and_command_age(i);
+                    let moving = wheels != hcswarm_core::WheelSpeeds::STOP;
+                    let stale = age.is_some_and(|a| a > WATCHDOG + Duration::from_millis(1));
                     if moving && stale {
                         let (since, slow) = *s.get_or_insert((Instant::now(), false));
                         let slow = slow || slow_window.load(Ordering::Relaxed);

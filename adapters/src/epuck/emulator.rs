@@ -264,11 +264,12 @@ impl EpuckEmulator {
         self.shared.applied(&fw)
     }
 
-    /// How long ago the command robot `robot` drives on reached it (its link delay
-    /// included), or `None` before its first command.
-    pub fn command_age(&self, robot: usize) -> Option<Duration> {
+    /// What robot `robot` drives at now and how long ago that command reached it (its link
+    /// delay included; `None` before its first command), read under one lock, so a watcher
+    /// never pairs speeds with another moment's age.
+    pub fn wheels_and_command_age(&self, robot: usize) -> (WheelSpeeds, Option<Duration>) {
         let fw = self.shared.robots[robot].lock().expect("firmware lock");
-        fw.arrived.map(|t| t.elapsed())
+        (self.shared.applied(&fw), fw.arrived.map(|t| t.elapsed()))
     }
 
     /// Bytes received that started no command.

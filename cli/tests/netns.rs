@@ -139,16 +139,8 @@ impl Net {
             .iter()
             .map(|(a, _)| {
                 let out = Command::new("ip")
-                    .args([
-                        "netns",
-                        "exec",
-                        &self.ns(a),
-                        "nft",
-                        "list",
-                        "table",
-                        "netdev",
-                    ])
-                    .arg("impair")
+                    .args(["netns", "exec", &self.ns(a), "nft", "list", "table"])
+                    .args(["netdev", "impair"])
                     .output()
                     .unwrap();
                 let text = String::from_utf8_lossy(&out.stdout);

@@ -9,8 +9,8 @@
 //! robot-ticks stopped (no action within the 50 ms deadline, or no fresh percept), over the
 //! whole run and after its first 2 s (the start-up, while Zenoh builds the routes of every
 //! new key: each robot's status, sent once a second, says how many it had stopped by
-//! then), the node's late ticks (a robot's command missing when the tick came), collisions, CPU in
-//! cores (of this host's), resident memory per robot (the process's growth from before the
+//! then), the node's late ticks (a robot's command missing when the tick came), collisions,
+//! CPU in cores (of this host's), resident memory per robot (the process's growth from before the
 //! runtimes start, over the team), and messages per second (percepts, observations,
 //! actions and wheel commands counted from the reports, plus the node's states).
 //!
@@ -177,9 +177,8 @@ fn child(n: usize) {
     let before = rss();
     let session = open_session(&peer()).unwrap();
     let stop = AtomicBool::new(false);
-    let start_up: Mutex<HashMap<String, (u64, u64)>> = Mutex::default();
     let never = AtomicBool::new(false);
-    let (node_report, outcomes, steady) = std::thread::scope(|scope| {
+    let (node_report, outcomes, steady, start_up) = std::thread::scope(|scope| {
         let fleet = scope.spawn(|| {
             run_fleet(
                 &session,
@@ -204,11 +203,11 @@ fn child(n: usize) {
             std::thread::sleep(Duration::from_millis(20));
         }
         std::thread::sleep(Duration::from_millis(1100));
-        *start_up.lock().unwrap() = newest.lock().unwrap().clone();
+        let start_up = newest.lock().unwrap().clone();
         let report = node.join().unwrap().expect("the node runs");
         let steady = (cpu_time() - cpu0, t0.elapsed(), resident);
         stop.store(true, Ordering::Relaxed);
-        (report, fleet.join().unwrap(), steady)
+        (report, fleet.join().unwrap(), steady, start_up)
     });
     tokio.block_on(server.shutdown());
 
@@ -217,7 +216,6 @@ fn child(n: usize) {
             .unwrap();
     let mut per_stage = Stage::ALL.map(|_| total.clone());
     let (mut robot_ticks, mut stopped, mut failed) = (0u64, 0u64, 0usize);
-    let start_up = start_up.into_inner().unwrap();
     let (mut later_ticks, mut later_stopped) = (0u64, 0u64);
     for outcome in &outcomes {
         match (&outcome.result, &outcome.latencies) {

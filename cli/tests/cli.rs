@@ -628,17 +628,95 @@ fn train_export_eval_and_plot_as_a_user_runs_them() {
     );
 }
 
-#[test]
-fn experiment_trains_what_is_missing_then_archives_and_tabulates() {
-    let dir = tempfile::tempdir().unwrap();
-    let configs = dir.path().join("configs");
+/// A configs directory (as train/configs/ is) whose Rendezvous runs train in updates of
+/// 8 x 16 env-steps and evaluate on 2 episodes.
+fn tiny_rendezvous_configs(dir: &std::path::Path) -> std::path::PathBuf {
+    let configs = dir.join("configs");
     std::fs::create_dir(&configs).unwrap();
-    // The task's own settings, as train/configs/ holds them.
     std::fs::write(
         configs.join("rendezvous.toml"),
         "envs = 8\nrollout = 16\nepochs = 1\neval_episodes = 2\n",
     )
     .unwrap();
+    configs
+}
+
+#[test]
+fn experiment_parks_an_interrupted_run_and_resumes_it_from_the_archive() {
+    let dir = tempfile::tempdir().unwrap();
+    let configs = tiny_rendezvous_configs(dir.path());
+    let runs = dir.path().join("runs");
+    let archive = dir.path().join("results/runs");
+    let experiment = |setting: &str, archive: &std::path::Path, extra: &[&str]| {
+        let mut args = vec![
+            "experiment",
+            setting,
+            "--seeds",
+            "1",
+            "--algos",
+            "mappo",
+            "--runs",
+            runs.to_str().unwrap(),
+            "--archive",
+            archive.to_str().unwrap(),
+            "--configs",
+            configs.to_str().unwrap(),
+        ];
+        args.extend_from_slice(extra);
+        let out = hcswarm(&args);
+        assert_success(&out);
+        String::from_utf8_lossy(&out.stdout).into_owned()
+    };
+    // A run of 256 env-steps stopped after its first update of 128: trained with the same
+    // config to 128 (archived elsewhere), its evaluation removed.
+    experiment("rendezvous:2:128", &dir.path().join("elsewhere"), &[]);
+    let run = runs.join("rendezvous-2/mappo-s1");
+    std::fs::remove_file(run.join("eval.json")).unwrap();
+    let parked = experiment("rendezvous:2:256", &archive, &["--park"]);
+    assert!(
+        parked.contains("parked rendezvous-2/mappo-s1 (128 of 256 env-steps)"),
+        "{parked}"
+    );
+    let parked_dir = archive.join("rendezvous-2/mappo-s1/parked");
+    assert_eq!(
+        std::fs::read(parked_dir.join("checkpoint.mpk")).unwrap(),
+        std::fs::read(run.join("checkpoint.mpk")).unwrap()
+    );
+    // On a machine without the runs, the archive alone resumes it.
+    std::fs::remove_dir_all(&runs).unwrap();
+    let plan = experiment("rendezvous:2:256", &archive, &["--dry-run"]);
+    assert!(
+        plan.contains("resume from its parked checkpoint (128 of 256 env-steps done)"),
+        "{plan}"
+    );
+    let resumed = experiment("rendezvous:2:256", &archive, &[]);
+    assert!(
+        resumed.contains("resuming the archive's parked checkpoint")
+            && resumed.contains("archived 1 run(s)"),
+        "{resumed}"
+    );
+    let done = archive.join("rendezvous-2/mappo-s1");
+    let summary: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(done.join("summary.json")).unwrap()).unwrap();
+    assert_eq!(summary["env_steps"], 256);
+    let metrics = std::fs::read_to_string(done.join("metrics.csv")).unwrap();
+    let updates: Vec<&str> = metrics
+        .lines()
+        .skip(1)
+        .map(|l| l.split(',').next().unwrap())
+        .collect();
+    assert_eq!(
+        updates,
+        ["1", "2"],
+        "the parked update, then the one resumed"
+    );
+    assert!(!parked_dir.exists(), "an archived run is unparked");
+}
+
+#[test]
+fn experiment_trains_what_is_missing_then_archives_and_tabulates() {
+    let dir = tempfile::tempdir().unwrap();
+    let configs = tiny_rendezvous_configs(dir.path());
     let runs = dir.path().join("runs");
     let archive = dir.path().join("results/runs");
     let run_experiment = |seeds: &str, extra: &[&str]| {
@@ -664,8 +742,19 @@ fn experiment_trains_what_is_missing_then_archives_and_tabulates() {
         assert_success(&out);
         String::from_utf8_lossy(&out.stdout).into_owned()
     };
-    let first = experiment(&[]);
+    let first = experiment(&["--keep-bundles", "mappo-s1"]);
     assert!(first.contains("archived 2 run(s)"), "{first}");
+    // The named run's bundle is archived as the run exported it; the other's is not.
+    let bundle = runs.join("rendezvous-2/mappo-s1/bundle");
+    let kept = archive.join("rendezvous-2/mappo-s1/bundle");
+    for file in ["manifest.json", "actor.onnx"] {
+        assert_eq!(
+            std::fs::read(kept.join(file)).unwrap(),
+            std::fs::read(bundle.join(file)).unwrap(),
+            "{file}"
+        );
+    }
+    assert!(!archive.join("rendezvous-2/mappo-s2/bundle").exists());
     for seed in [1, 2] {
         let run = archive.join(format!("rendezvous-2/mappo-s{seed}"));
         let summary: serde_json::Value =
@@ -716,6 +805,13 @@ fn experiment_trains_what_is_missing_then_archives_and_tabulates() {
         !runs.join("rendezvous-2").exists(),
         "--no-train trains nothing"
     );
+    // The kept bundle outlives the runs and still runs.
+    assert_success(&hcswarm(&[
+        "eval",
+        kept.to_str().unwrap(),
+        "--episodes",
+        "1",
+    ]));
 
     // A dry run says what each run would do and touches nothing.
     let dry_run = |seeds: &str| {
@@ -876,13 +972,7 @@ fn bundled_models_load_and_solve_their_task() {
 #[test]
 fn an_experiment_spec_runs_its_arms_stage_by_stage() {
     let dir = tempfile::tempdir().unwrap();
-    let configs = dir.path().join("configs");
-    std::fs::create_dir(&configs).unwrap();
-    std::fs::write(
-        configs.join("rendezvous.toml"),
-        "envs = 8\nrollout = 16\nepochs = 1\neval_episodes = 2\n",
-    )
-    .unwrap();
+    let configs = tiny_rendezvous_configs(dir.path());
     let runs = dir.path().join("runs");
     let archive = dir.path().join("results/runs");
     let spec = dir.path().join("spec.toml");

@@ -65,12 +65,17 @@ pub(crate) fn subdirs(dir: &Path) -> Result<Vec<PathBuf>> {
     Ok(dirs)
 }
 
+/// The directory under `ARCHIVE/SETTING/RUN` that holds an interrupted run's checkpoint,
+/// config and metrics until it is resumed and archived.
+pub(crate) const PARKED: &str = "parked";
+
 /// Evaluates every finished run in `runs` that is not archived yet (its bundle on
-/// [`EVAL_EPISODES`] seeded episodes, both ways; kept as `eval50.json`) and archives it.
-/// Returns how many it archived.
+/// [`EVAL_EPISODES`] seeded episodes, both ways; kept as `eval50.json`) and archives it,
+/// with its bundle when its name (`ARM-sSEED`) is in `bundles`. Returns how many it archived.
 pub(crate) fn archive_finished(
     runs: &Path,
     archive: &Path,
+    bundles: &[String],
     out: &mut dyn std::io::Write,
 ) -> Result<usize> {
     let mut archived = 0;
@@ -92,6 +97,15 @@ pub(crate) fn archive_finished(
             std::fs::create_dir_all(&dst)?;
             std::fs::copy(dir.join("config.toml"), dst.join("config.toml"))?;
             std::fs::write(dst.join("metrics.csv"), thin_metrics(&metrics, CURVE_ROWS))?;
+            if bundles.contains(&dir_name(&dir)) {
+                copy_files(&dir.join("bundle"), &dst.join("bundle"))?;
+            }
+            // Finished: its parked checkpoint, if it had one, is no longer needed.
+            let parked = dst.join(PARKED);
+            if parked.exists() {
+                std::fs::remove_dir_all(&parked)
+                    .with_context(|| format!("removing {}", parked.display()))?;
+            }
             std::fs::write(
                 dst.join("summary.json"),
                 serde_json::to_string_pretty(&result)? + "\n",
@@ -101,6 +115,20 @@ pub(crate) fn archive_finished(
         }
     }
     Ok(archived)
+}
+
+/// Every file of `from` (a bundle: manifest and ONNX models, no subdirectories) into `to`.
+fn copy_files(from: &Path, to: &Path) -> Result<()> {
+    std::fs::create_dir_all(to).with_context(|| format!("creating {}", to.display()))?;
+    for entry in std::fs::read_dir(from).with_context(|| format!("reading {}", from.display()))? {
+        let path = entry?.path();
+        if path.is_file() {
+            let name = path.file_name().expect("a file has a name");
+            std::fs::copy(&path, to.join(name))
+                .with_context(|| format!("copying {} to {}", path.display(), to.display()))?;
+        }
+    }
+    Ok(())
 }
 
 /// The run's evaluation of record: `eval50.json` if it was made, else made now from its bundle.

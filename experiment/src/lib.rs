@@ -4,8 +4,11 @@
 //!
 //! Layout: training runs (checkpoints, bundles) live in `RUNS/SETTING/RUN`; what the table and
 //! the curves need is archived in `ARCHIVE/SETTING/RUN` (`summary.json`, `config.toml`,
-//! `metrics.csv` thinned to at most [`CURVE_ROWS`] updates) and committed, so a run counts as
-//! done once archived, whichever machine ran it. `SETTING` is `TASK-N`, `RUN` is `ARM-sSEED`.
+//! `metrics.csv` thinned to at most [`CURVE_ROWS`] updates, and the bundle of the runs the
+//! spec's `bundles` names) and committed, so a run counts as done once archived, whichever
+//! machine ran it. `SETTING` is `TASK-N`, `RUN` is `ARM-sSEED`. An interrupted run can be
+//! parked in the archive too ([`park`]: `ARCHIVE/SETTING/RUN/parked`, its checkpoint and
+//! metrics), so a machine without its run directory resumes it from there.
 
 pub mod archive;
 pub mod compare;
@@ -22,9 +25,10 @@ pub use spec::{Arm, PlannedRun, Setting, Spec, Stage};
 
 use anyhow::{Context, Result};
 use archive::{
-    archive_finished, dir_name, last_value, mean, redraw_curves, subdirs, write_results,
+    PARKED, archive_finished, dir_name, last_value, mean, redraw_curves, subdirs, write_results,
 };
 use burn::tensor::Device;
+use hcswarm_train::checkpoint::CHECKPOINT_FILE;
 use hcswarm_train::{TrainConfig, UpdateMetrics};
 use std::io::Write;
 use std::path::{Path, PathBuf};
@@ -32,7 +36,7 @@ use std::path::{Path, PathBuf};
 /// Archives the finished runs not archived yet, redraws the curves and rewrites the table;
 /// returns how many runs it archived, and the table.
 pub fn refresh(spec: &Spec, out: &mut dyn Write) -> Result<(usize, String)> {
-    let archived = archive_finished(&spec.runs, &spec.archive, out)?;
+    let archived = archive_finished(&spec.runs, &spec.archive, &spec.bundles, out)?;
     let out = results_dir(&spec.archive);
     redraw_curves(&spec.archive, &out)?;
     Ok((archived, write_results(&spec.archive, &out)?))
@@ -65,10 +69,20 @@ pub fn train_run(
     let arm = &spec.arms[&planned.arm];
     let config = spec.config(&planned.setting, arm, planned.seed)?;
     let resume = matches!(state, RunState::Interrupted { .. });
+    let parked = matches!(state, RunState::Interrupted { parked: true, .. });
+    if parked {
+        copy_run_files(&parked_dir(spec, run), &dir)?;
+    }
     writeln!(
         out,
         "== {run}: {} {}{}",
-        if resume { "resuming" } else { "training" },
+        if parked {
+            "resuming the archive's parked checkpoint"
+        } else if resume {
+            "resuming"
+        } else {
+            "training"
+        },
         if task_file.exists() {
             format!("with {}", task_file.display())
         } else {
@@ -111,8 +125,8 @@ enum RunState {
     /// Trained and evaluated (`eval.json`), waiting to be archived.
     Finished,
     /// Stopped with a checkpoint; `env_steps` done at its last recorded update (0 when
-    /// `metrics.csv` does not say).
-    Interrupted { env_steps: u64 },
+    /// `metrics.csv` does not say). `parked`: the checkpoint is only in the archive.
+    Interrupted { env_steps: u64, parked: bool },
     /// Not started.
     Missing,
     /// Another process is training it now (it holds the run's lock).
@@ -121,24 +135,91 @@ enum RunState {
 
 fn run_state(spec: &Spec, run: &str) -> RunState {
     let dir = spec.runs.join(run);
+    let recorded_steps = |dir: &Path| {
+        std::fs::read_to_string(dir.join("metrics.csv"))
+            .ok()
+            .and_then(|m| last_value(&m, "env_steps").ok())
+            .map_or(0, |v| v as u64)
+    };
+    let parked = parked_dir(spec, run);
     if spec.archive.join(run).join("summary.json").exists() {
         RunState::Archived
     } else if hcswarm_train::run::is_training(&dir) {
         RunState::Busy
     } else if dir.join("eval.json").exists() {
         RunState::Finished
-    } else if dir
-        .join(hcswarm_train::checkpoint::CHECKPOINT_FILE)
-        .exists()
-    {
-        let env_steps = std::fs::read_to_string(dir.join("metrics.csv"))
-            .ok()
-            .and_then(|m| last_value(&m, "env_steps").ok())
-            .map_or(0, |v| v as u64);
-        RunState::Interrupted { env_steps }
+    } else if dir.join(CHECKPOINT_FILE).exists() {
+        RunState::Interrupted {
+            env_steps: recorded_steps(&dir),
+            parked: false,
+        }
+    } else if parked.join(CHECKPOINT_FILE).exists() {
+        RunState::Interrupted {
+            env_steps: recorded_steps(&parked),
+            parked: true,
+        }
     } else {
         RunState::Missing
     }
+}
+
+/// The files a run resumes from: its checkpoint, config and metrics.
+const RUN_FILES: [&str; 4] = [
+    CHECKPOINT_FILE,
+    "config.toml",
+    "metrics.csv",
+    "consensus.csv",
+];
+
+/// Where the archive parks run `run` (`SETTING/RUN`) until it is resumed.
+fn parked_dir(spec: &Spec, run: &str) -> PathBuf {
+    spec.archive.join(run).join(PARKED)
+}
+
+/// [`RUN_FILES`] of `from` that exist into `to`.
+fn copy_run_files(from: &Path, to: &Path) -> Result<()> {
+    std::fs::create_dir_all(to).with_context(|| format!("creating {}", to.display()))?;
+    for file in RUN_FILES {
+        let src = from.join(file);
+        if src.exists() {
+            std::fs::copy(&src, to.join(file))
+                .with_context(|| format!("copying {} to {}", src.display(), to.display()))?;
+        }
+    }
+    Ok(())
+}
+
+/// Parks every run of the spec that has a checkpoint but is not finished, the one being
+/// trained now included (its checkpoint as last saved), in the archive
+/// (`ARCHIVE/SETTING/RUN/parked`), so a machine without `runs` resumes it from there; a run
+/// is unparked when archived. Returns how many it parked.
+pub fn park(spec: &Spec, out: &mut dyn Write) -> Result<usize> {
+    let mut parked = 0;
+    for planned in spec.runs() {
+        let run = planned.name.as_str();
+        let dir = spec.runs.join(run);
+        let unfinished = matches!(
+            run_state(spec, run),
+            RunState::Busy | RunState::Interrupted { parked: false, .. }
+        );
+        if !unfinished || !dir.join(CHECKPOINT_FILE).exists() {
+            continue;
+        }
+        let to = parked_dir(spec, run);
+        copy_run_files(&dir, &to)?;
+        let done = std::fs::read_to_string(to.join("metrics.csv"))
+            .ok()
+            .and_then(|m| last_value(&m, "env_steps").ok())
+            .map_or(0, |v| v as u64);
+        writeln!(
+            out,
+            "parked {run} ({done} of {} env-steps) in {}",
+            planned.setting.steps,
+            to.display()
+        )?;
+        parked += 1;
+    }
+    Ok(parked)
 }
 
 /// One archived run's measured cost: wall seconds per env-step and robot.
@@ -224,9 +305,12 @@ fn spent_seconds(spec: &Spec, run: &str) -> f64 {
         .map(|r| r.wall_s);
     summary
         .or_else(|| {
-            std::fs::read_to_string(spec.runs.join(run).join("metrics.csv"))
-                .ok()
-                .and_then(|m| last_value(&m, "wall_s").ok())
+            [spec.runs.join(run), parked_dir(spec, run)]
+                .iter()
+                .find_map(|dir| {
+                    let metrics = std::fs::read_to_string(dir.join("metrics.csv")).ok()?;
+                    last_value(&metrics, "wall_s").ok()
+                })
         })
         .unwrap_or(0.0)
 }
@@ -276,12 +360,13 @@ pub fn plan(spec: &Spec) -> String {
             RunState::Archived => "archived".to_owned(),
             RunState::Finished => "finished: evaluate and archive".to_owned(),
             RunState::Busy => "another process is training it".to_owned(),
-            RunState::Interrupted { env_steps } => {
+            RunState::Interrupted { env_steps, parked } => {
                 let done = env_steps.min(setting.steps);
                 to_train += 1;
                 left += setting.steps - done;
                 format!(
-                    "resume from its checkpoint ({done} of {} env-steps done){}",
+                    "resume from its {}checkpoint ({done} of {} env-steps done){}",
+                    if parked { "parked " } else { "" },
                     setting.steps,
                     estimate(setting.steps - done)
                 )

@@ -86,6 +86,11 @@ pub struct Spec {
     /// the dry run marks the first run that would not fit.
     #[serde(default)]
     pub budget_hours: Option<f64>,
+    /// Runs (`ARM-sSEED`, in every setting) whose bundle the archive keeps beside their
+    /// summary (`ARCHIVE/SETTING/RUN/bundle`), so a setting's bundle outlives the runs'
+    /// directory. Others keep theirs only under `runs`.
+    #[serde(default)]
+    pub bundles: Vec<String>,
 }
 
 fn default_configs() -> PathBuf {

@@ -153,12 +153,12 @@ pub fn train(
     let config_path = dir.join("config.toml");
     std::fs::write(&config_path, config.to_toml()).map_err(|e| io_error(&config_path, e))?;
 
-    let fresh = trainer.updates_done() == 0;
+    let done = trainer.updates_done();
     let csv_path = dir.join("metrics.csv");
-    let mut csv = open_csv(&csv_path, METRICS_COLUMNS, fresh)?;
+    let mut csv = open_csv(&csv_path, METRICS_COLUMNS, done)?;
     let consensus_path = dir.join("consensus.csv");
     let mut consensus_csv = match trainer.consensus() {
-        Some(_) => Some(open_csv(&consensus_path, CONSENSUS_COLUMNS, fresh)?),
+        Some(_) => Some(open_csv(&consensus_path, CONSENSUS_COLUMNS, done)?),
         None => None,
     };
     while !trainer.finished() {
@@ -231,29 +231,42 @@ pub fn is_training(dir: &Path) -> bool {
 
 /// Opens a CSV for appending, or starts it with its header when `fresh`, when it is missing, or
 /// when its header is another build's (the old file is kept beside it as `NAME.old`).
-fn open_csv(path: &Path, columns: &[&str], fresh: bool) -> Result<std::fs::File, TrainError> {
+fn open_csv(path: &Path, columns: &[&str], done: usize) -> Result<std::fs::File, TrainError> {
     let header = columns.join(",");
     let existing = std::fs::read_to_string(path).ok();
     let same_header = existing
         .as_deref()
         .and_then(|t| t.lines().next())
         .is_some_and(|h| h == header);
-    if !fresh && existing.is_some() && !same_header {
+    if done > 0 && existing.is_some() && !same_header {
         let old = path.with_extension("csv.old");
         std::fs::rename(path, &old).map_err(|e| io_error(path, e))?;
     }
-    let start = fresh || !same_header;
-    let mut file = std::fs::OpenOptions::new()
-        .create(true)
-        .write(true)
-        .append(!start)
-        .truncate(start)
+    // A resumed run repeats the updates after its checkpoint: their rows, written before it
+    // stopped, go, so each update has one row.
+    let kept = match existing {
+        Some(text) if done > 0 && same_header => rows_through(&text, done),
+        _ => header + "\n",
+    };
+    std::fs::write(path, kept).map_err(|e| io_error(path, e))?;
+    std::fs::OpenOptions::new()
+        .append(true)
         .open(path)
-        .map_err(|e| io_error(path, e))?;
-    if start {
-        writeln!(file, "{header}").map_err(|e| io_error(path, e))?;
+        .map_err(|e| io_error(path, e))
+}
+
+/// The header and the rows of `csv` whose first column (the update) is at most `update`.
+fn rows_through(csv: &str, update: usize) -> String {
+    let mut lines = csv.lines();
+    let mut out = lines.next().unwrap_or_default().to_owned() + "\n";
+    for line in lines {
+        let row_update = line.split(',').next().and_then(|u| u.parse::<usize>().ok());
+        if row_update.is_some_and(|u| u <= update) {
+            out += line;
+            out.push('\n');
+        }
     }
-    Ok(file)
+    out
 }
 
 /// Evaluates the checkpoint, exports its bundle and plots its curve.
@@ -331,4 +344,27 @@ fn check_resumable(saved: &TrainConfig, new: &TrainConfig) -> Result<(), String>
         ));
     }
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_resumed_run_keeps_the_rows_through_its_checkpoint() {
+        let csv = "update,env_steps\n1,128\n2,256\n3,384\n";
+        assert_eq!(rows_through(csv, 2), "update,env_steps\n1,128\n2,256\n");
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("metrics.csv");
+        std::fs::write(&path, csv).unwrap();
+        let mut file = open_csv(&path, &["update", "env_steps"], 2).unwrap();
+        writeln!(file, "3,384").unwrap();
+        assert_eq!(std::fs::read_to_string(&path).unwrap(), csv);
+        // A fresh run starts the file over.
+        drop(open_csv(&path, &["update", "env_steps"], 0).unwrap());
+        assert_eq!(
+            std::fs::read_to_string(&path).unwrap(),
+            "update,env_steps\n"
+        );
+    }
 }

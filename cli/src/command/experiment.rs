@@ -13,7 +13,7 @@ pub struct ExperimentArgs {
     /// The whole protocol in one file (experiments/paper.toml): arms (an algorithm and its
     /// config changes, e.g. HC-MARL's controls), and stages of settings x arms x seeds run
     /// in order. Without it the flags below make one stage of plain algorithms.
-    #[arg(long, conflicts_with_all = ["settings", "seeds", "algos"])]
+    #[arg(long, conflicts_with_all = ["settings", "seeds", "algos", "keep_bundles"])]
     pub spec: Option<PathBuf>,
     /// Settings as TASK:ROBOTS:ENV_STEPS; every algorithm and seed gets the same budget.
     #[arg(default_values = [
@@ -39,6 +39,10 @@ pub struct ExperimentArgs {
     /// (the command line sets algorithm, robots, seed and steps).
     #[arg(long, default_value = "train/configs")]
     pub configs: PathBuf,
+    /// Runs (ARM-sSEED, comma-separated) whose bundle the archive keeps, in every setting
+    /// (ARCHIVE/SETTING/RUN/bundle), so it outlives the runs' directory. None by default.
+    #[arg(long, value_delimiter = ',')]
+    pub keep_bundles: Vec<String>,
     /// Train nothing: only evaluate and archive finished runs, redraw and tabulate.
     #[arg(long)]
     pub no_train: bool,
@@ -46,6 +50,12 @@ pub struct ExperimentArgs {
     /// and how many env-steps are left.
     #[arg(long, conflicts_with = "no_train")]
     pub dry_run: bool,
+    /// Train nothing: park every run that has a checkpoint but is not finished (the one
+    /// another process trains now included, as last saved) in the archive
+    /// (ARCHIVE/SETTING/RUN/parked: checkpoint, config, metrics), so a later call on a
+    /// machine without the runs' directory resumes it from there.
+    #[arg(long, conflicts_with_all = ["no_train", "dry_run"])]
+    pub park: bool,
 }
 
 pub fn run(args: ExperimentArgs) -> Result<()> {
@@ -56,6 +66,11 @@ pub fn run(args: ExperimentArgs) -> Result<()> {
     let mut out = std::io::stdout();
     if args.dry_run {
         println!("{}", hcswarm_experiment::plan(&spec));
+        return Ok(());
+    }
+    if args.park {
+        let parked = hcswarm_experiment::park(&spec, &mut out)?;
+        println!("parked {parked} run(s) in {}", spec.archive.display());
         return Ok(());
     }
     let mut failed = Vec::new();
@@ -130,5 +145,6 @@ fn spec_of_flags(args: &ExperimentArgs) -> Spec {
         }],
         estimate_from: Vec::new(),
         budget_hours: None,
+        bundles: args.keep_bundles.clone(),
     }
 }

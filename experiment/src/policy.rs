@@ -25,7 +25,11 @@ pub fn bundle_policy(dir: &Path, agents: Option<usize>) -> Result<(BundlePolicy,
     Ok((BundlePolicy::new(engine), config))
 }
 
-/// A bundle run by the policy server's engine (tract), with the server's history rule.
+/// A bundle run by the policy server's engine (tract), with the server's history rule, each
+/// robot inferred on its own at batch 1 as the lock-step demo's server does
+/// (`--reproducible`): a batched plan's arithmetic can differ from it in the last bit, and
+/// how often depends on the CPU's kernels, so only this makes an evaluation the stack's
+/// episode on any machine.
 pub struct BundlePolicy {
     engine: Engine,
     histories: Vec<ObservationHistory>,
@@ -87,7 +91,7 @@ impl TeamPolicy for BundlePolicy {
             };
             match self
                 .engine
-                .infer(if per_index { robots[0] } else { 0 }, &batch)
+                .infer_each(if per_index { robots[0] } else { 0 }, &batch)
             {
                 Ok(out) => {
                     for (&i, a) in robots.iter().zip(out.actions) {

@@ -641,6 +641,32 @@ fn tiny_rendezvous_configs(dir: &std::path::Path) -> std::path::PathBuf {
     configs
 }
 
+/// `hcswarm experiment SETTING --seeds SEEDS --algos mappo` with its runs, archive and configs
+/// directories, and `extra` flags.
+fn mappo_experiment(
+    setting: &str,
+    seeds: &str,
+    [runs, archive, configs]: [&std::path::Path; 3],
+    extra: &[&str],
+) -> std::process::Output {
+    let mut args = vec![
+        "experiment",
+        setting,
+        "--seeds",
+        seeds,
+        "--algos",
+        "mappo",
+        "--runs",
+        runs.to_str().unwrap(),
+        "--archive",
+        archive.to_str().unwrap(),
+        "--configs",
+        configs.to_str().unwrap(),
+    ];
+    args.extend_from_slice(extra);
+    hcswarm(&args)
+}
+
 #[test]
 fn experiment_parks_an_interrupted_run_and_resumes_it_from_the_archive() {
     let dir = tempfile::tempdir().unwrap();
@@ -648,22 +674,7 @@ fn experiment_parks_an_interrupted_run_and_resumes_it_from_the_archive() {
     let runs = dir.path().join("runs");
     let archive = dir.path().join("results/runs");
     let experiment = |setting: &str, archive: &std::path::Path, extra: &[&str]| {
-        let mut args = vec![
-            "experiment",
-            setting,
-            "--seeds",
-            "1",
-            "--algos",
-            "mappo",
-            "--runs",
-            runs.to_str().unwrap(),
-            "--archive",
-            archive.to_str().unwrap(),
-            "--configs",
-            configs.to_str().unwrap(),
-        ];
-        args.extend_from_slice(extra);
-        let out = hcswarm(&args);
+        let out = mappo_experiment(setting, "1", [&runs, archive, &configs], extra);
         assert_success(&out);
         String::from_utf8_lossy(&out.stdout).into_owned()
     };
@@ -720,22 +731,12 @@ fn experiment_trains_what_is_missing_then_archives_and_tabulates() {
     let runs = dir.path().join("runs");
     let archive = dir.path().join("results/runs");
     let run_experiment = |seeds: &str, extra: &[&str]| {
-        let mut args = vec![
-            "experiment",
+        mappo_experiment(
             "rendezvous:2:256",
-            "--seeds",
             seeds,
-            "--algos",
-            "mappo",
-            "--runs",
-            runs.to_str().unwrap(),
-            "--archive",
-            archive.to_str().unwrap(),
-            "--configs",
-            configs.to_str().unwrap(),
-        ];
-        args.extend_from_slice(extra);
-        hcswarm(&args)
+            [&runs, &archive, &configs],
+            extra,
+        )
     };
     let experiment = |extra: &[&str]| {
         let out = run_experiment("1,2", extra);

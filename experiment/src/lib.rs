@@ -135,12 +135,6 @@ enum RunState {
 
 fn run_state(spec: &Spec, run: &str) -> RunState {
     let dir = spec.runs.join(run);
-    let recorded_steps = |dir: &Path| {
-        std::fs::read_to_string(dir.join("metrics.csv"))
-            .ok()
-            .and_then(|m| last_value(&m, "env_steps").ok())
-            .map_or(0, |v| v as u64)
-    };
     let parked = parked_dir(spec, run);
     if spec.archive.join(run).join("summary.json").exists() {
         RunState::Archived
@@ -161,6 +155,14 @@ fn run_state(spec: &Spec, run: &str) -> RunState {
     } else {
         RunState::Missing
     }
+}
+
+/// Env-steps done at the last update `dir/metrics.csv` records (0 when it does not say).
+fn recorded_steps(dir: &Path) -> u64 {
+    std::fs::read_to_string(dir.join("metrics.csv"))
+        .ok()
+        .and_then(|m| last_value(&m, "env_steps").ok())
+        .map_or(0, |v| v as u64)
 }
 
 /// The files a run resumes from: its checkpoint, config and metrics.
@@ -207,13 +209,10 @@ pub fn park(spec: &Spec, out: &mut dyn Write) -> Result<usize> {
         }
         let to = parked_dir(spec, run);
         copy_run_files(&dir, &to)?;
-        let done = std::fs::read_to_string(to.join("metrics.csv"))
-            .ok()
-            .and_then(|m| last_value(&m, "env_steps").ok())
-            .map_or(0, |v| v as u64);
         writeln!(
             out,
-            "parked {run} ({done} of {} env-steps) in {}",
+            "parked {run} ({} of {} env-steps) in {}",
+            recorded_steps(&to),
             planned.setting.steps,
             to.display()
         )?;

@@ -229,8 +229,9 @@ pub fn is_training(dir: &Path) -> bool {
         .is_ok_and(|f| matches!(f.try_lock(), Err(std::fs::TryLockError::WouldBlock)))
 }
 
-/// Opens a CSV for appending, or starts it with its header when `fresh`, when it is missing, or
-/// when its header is another build's (the old file is kept beside it as `NAME.old`).
+/// Opens a CSV for appending, keeping its rows through update `done`, or starts it with its
+/// header when `done` is 0, when it is missing, or when its header is another build's (the old
+/// file is kept beside it as `NAME.old`).
 fn open_csv(path: &Path, columns: &[&str], done: usize) -> Result<std::fs::File, TrainError> {
     let header = columns.join(",");
     let existing = std::fs::read_to_string(path).ok();

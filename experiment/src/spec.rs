@@ -138,6 +138,22 @@ impl Spec {
             .with_context(|| format!("reading the experiment spec {}", path.display()))?;
         let spec: Spec =
             toml::from_str(&text).with_context(|| format!("parsing {}", path.display()))?;
+        spec.check(path)?;
+        Ok(spec)
+    }
+
+    /// What [`Spec::read`] checks: the per-task configs' folder exists (a missing one would
+    /// silently train every run on the defaults), every stage's settings parse and name known
+    /// arms, and every arm's changes give a valid config.
+    fn check(&self, path: &Path) -> Result<()> {
+        let spec = self;
+        anyhow::ensure!(
+            spec.configs.is_dir(),
+            "{}: the per-task configs' folder {} does not exist (relative paths are from where \
+             `hcswarm experiment` runs)",
+            path.display(),
+            spec.configs.display()
+        );
         for (name, arm) in &spec.arms {
             hcswarm_core::check_chunk("arm name", name)?;
             // Any setting will do: the changes must give a valid config on their own.
@@ -164,7 +180,7 @@ impl Spec {
                 })?;
             }
         }
-        Ok(spec)
+        Ok(())
     }
 
     /// Every run in training order: stage by stage, per setting seed by seed, every arm of
@@ -233,5 +249,52 @@ fn merge(base: &mut toml::Table, changes: &toml::Table) {
                 base.insert(key.clone(), value.clone());
             }
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_committed_specs_are_valid_and_their_configs_exist() {
+        let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("..");
+        let mut checked = 0;
+        for entry in std::fs::read_dir(root.join("experiments")).unwrap() {
+            let path = entry.unwrap().path();
+            if path.extension().is_none_or(|e| e != "toml") {
+                continue;
+            }
+            let text = std::fs::read_to_string(&path).unwrap();
+            let mut spec: Spec = toml::from_str(&text).unwrap();
+            // The specs' paths are from the repository's root, where `hcswarm experiment` runs.
+            spec.configs = root.join(&spec.configs);
+            spec.check(&path).unwrap();
+            assert!(!spec.runs().is_empty(), "{}", path.display());
+            checked += 1;
+        }
+        assert!(checked >= 2, "experiments/ holds the committed protocols");
+    }
+
+    #[test]
+    fn a_spec_whose_configs_folder_is_missing_is_refused() {
+        let spec: Spec = toml::from_str(
+            r#"runs = "runs"
+archive = "archive"
+configs = "no/such/folder"
+
+[arms.mappo]
+algo = "mappo"
+
+[[stage]]
+name = "only"
+settings = ["rendezvous:2:1000"]
+arms = ["mappo"]
+seeds = [1]
+"#,
+        )
+        .unwrap();
+        let err = spec.check(Path::new("spec.toml")).unwrap_err().to_string();
+        assert!(err.contains("no/such/folder"), "{err}");
     }
 }

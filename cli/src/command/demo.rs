@@ -71,8 +71,8 @@ pub struct DemoArgs {
     #[arg(long, default_value_t = 360)]
     pub picture_size: u32,
     /// Watch it live in the browser: real time, the page served on --view-http, model
-    /// control from the page (every bundled model of the task is in the policy server's
-    /// repository), and the page kept up until SIGINT.
+    /// control from the page (every bundled model of the task and team size is in the policy
+    /// server's repository), and the page kept up until SIGINT.
     #[arg(long)]
     pub view: bool,
     /// HTTP address of the --view page.
@@ -98,13 +98,13 @@ pub fn run(mut args: DemoArgs) -> Result<()> {
     run_stack(&args)
 }
 
-/// Every other bundled model of `task` for a team of 3, newest version of each, for the
-/// view's model panel.
-fn other_bundles(args: &DemoArgs, served: &Path) -> Vec<PathBuf> {
+/// Every other bundled model of `task` for a team of `agents` (`NAME-TASK-AGENTS/VERSION`,
+/// every version), for the view's model panel.
+fn other_bundles(args: &DemoArgs, served: &Path, agents: usize) -> Vec<PathBuf> {
     let Ok(entries) = std::fs::read_dir(&args.models) else {
         return Vec::new();
     };
-    let suffix = format!("-{}-3", args.task);
+    let suffix = format!("-{}-{agents}", args.task);
     let mut found = Vec::new();
     for entry in entries.filter_map(|e| e.ok()) {
         let name = entry.file_name();
@@ -296,7 +296,7 @@ fn run_stack(args: &DemoArgs) -> Result<()> {
     let view = if args.view {
         // The page can swap between every bundled model of the task.
         let http = reqwest::blocking::Client::new();
-        for dir in other_bundles(args, &bundle) {
+        for dir in other_bundles(args, &bundle, agents) {
             let pushed = super::models::push_request(&http, &admin_url, "demo", &dir, false)?
                 .send()
                 .with_context(|| format!("uploading {}", dir.display()))?;

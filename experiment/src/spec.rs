@@ -146,15 +146,14 @@ impl Spec {
     /// silently train every run on the defaults), every stage's settings parse and name known
     /// arms, and every arm's changes give a valid config.
     fn check(&self, path: &Path) -> Result<()> {
-        let spec = self;
         anyhow::ensure!(
-            spec.configs.is_dir(),
+            self.configs.is_dir(),
             "{}: the per-task configs' folder {} does not exist (relative paths are from where \
              `hcswarm experiment` runs)",
             path.display(),
-            spec.configs.display()
+            self.configs.display()
         );
-        for (name, arm) in &spec.arms {
+        for (name, arm) in &self.arms {
             hcswarm_core::check_chunk("arm name", name)?;
             // Any setting will do: the changes must give a valid config on their own.
             let probe = Setting {
@@ -162,13 +161,13 @@ impl Spec {
                 agents: 3,
                 steps: 1 << 30,
             };
-            spec.config(&probe, arm, 1)
+            self.config(&probe, arm, 1)
                 .with_context(|| format!("{}: arm {name}", path.display()))?;
         }
-        for stage in &spec.stage {
+        for stage in &self.stage {
             for arm in &stage.arms {
                 anyhow::ensure!(
-                    spec.arms.contains_key(arm),
+                    self.arms.contains_key(arm),
                     "{}: stage {} names arm {arm:?}, which [arms] does not define",
                     path.display(),
                     stage.name

@@ -223,6 +223,8 @@ pub fn park(spec: &Spec, out: &mut dyn Write) -> Result<usize> {
 
 /// One archived run's measured cost: wall seconds per env-step and robot.
 struct Measured {
+    /// Where its archive comes in the search order: 0 for the spec's own.
+    archive: usize,
     setting: String,
     arm: String,
     algo: Option<hcswarm_train::Algorithm>,
@@ -232,7 +234,13 @@ struct Measured {
 /// Every archived run's measured cost in `archives`, read once per plan.
 fn measured_runs(archives: &[&Path]) -> Vec<Measured> {
     let mut out = Vec::new();
-    for setting in archives.iter().flat_map(|a| subdirs(a).unwrap_or_default()) {
+    let settings = archives.iter().enumerate().flat_map(|(rank, a)| {
+        subdirs(a)
+            .unwrap_or_default()
+            .into_iter()
+            .map(move |s| (rank, s))
+    });
+    for (rank, setting) in settings {
         let setting_name = dir_name(&setting);
         let Some((_, agents)) = Setting::task_and_robots(&setting_name) else {
             continue;
@@ -256,6 +264,7 @@ fn measured_runs(archives: &[&Path]) -> Vec<Measured> {
                 .and_then(|t| TrainConfig::from_toml_str(&t).ok())
                 .map(|c| c.algo);
             out.push(Measured {
+                archive: rank,
                 setting: setting_name.clone(),
                 arm,
                 algo,
@@ -268,24 +277,29 @@ fn measured_runs(archives: &[&Path]) -> Vec<Measured> {
 
 /// Seconds per env-step of `planned`, from the measured runs: the same setting and arm,
 /// else the same arm on any setting, else any run of the same algorithm, scaled by the
-/// team size (a step of N robots costs about N robot-steps). `None` with nothing measured.
+/// team size (a step of N robots costs about N robot-steps). The spec's own archive is
+/// searched first and `estimate_from` only where it has no match at all, because another
+/// protocol's runs may cost differently per step (trained without the filter, say).
+/// `None` with nothing measured.
 fn seconds_per_env_step(measured: &[Measured], planned: &PlannedRun) -> Option<f64> {
     let setting = planned.setting.to_string();
-    let of = |keep: &dyn Fn(&Measured) -> bool| -> Vec<f64> {
-        measured
-            .iter()
-            .filter(|m| keep(m))
-            .map(|m| m.per_robot_step)
-            .collect()
-    };
-    let pick = [
-        of(&|m| m.setting == setting && m.arm == planned.arm),
-        of(&|m| m.arm == planned.arm),
-        of(&|m| m.algo == Some(planned.algo)),
-    ]
-    .into_iter()
-    .find(|v| !v.is_empty())?;
-    Some(mean(&pick) * planned.setting.agents as f64)
+    let archives = measured.iter().map(|m| m.archive).max()?;
+    let tiers: [&dyn Fn(&Measured) -> bool; 3] = [
+        &|m| m.setting == setting && m.arm == planned.arm,
+        &|m| m.arm == planned.arm,
+        &|m| m.algo == Some(planned.algo),
+    ];
+    (0..=archives)
+        .flat_map(|archive| tiers.iter().map(move |keep| (archive, keep)))
+        .map(|(archive, keep)| {
+            measured
+                .iter()
+                .filter(|m| m.archive == archive && keep(m))
+                .map(|m| m.per_robot_step)
+                .collect::<Vec<_>>()
+        })
+        .find(|v| !v.is_empty())
+        .map(|pick| mean(&pick) * planned.setting.agents as f64)
 }
 
 fn hours(seconds: f64) -> String {
@@ -432,16 +446,13 @@ pub fn plan(spec: &Spec) -> String {
 mod tests {
     use super::*;
 
-    #[test]
-    fn the_plan_marks_where_the_budget_ends_counting_the_hours_spent() {
-        let dir = tempfile::tempdir().unwrap();
-        let archive = dir.path().join("archive");
-        // One archived run: an hour for 1000 env-steps of 2 robots.
-        let done = archive.join("rendezvous-2/mappo-s1");
+    /// Archives `dir/run` as a finished run of `env_steps` that took `wall_s`.
+    fn archive_run(dir: &Path, run: &str, wall_s: f64, env_steps: u64) {
+        let done = dir.join(run);
         std::fs::create_dir_all(&done).unwrap();
         let result = RunResult {
-            wall_s: 3600.0,
-            env_steps: 1000,
+            wall_s,
+            env_steps,
             steps: 10.0,
             success: 1.0,
             steps_safe: 10.0,
@@ -453,6 +464,58 @@ mod tests {
             serde_json::to_string(&result).unwrap(),
         )
         .unwrap();
+    }
+
+    #[test]
+    fn the_estimate_prefers_the_specs_own_archive_to_estimate_from() {
+        let dir = tempfile::tempdir().unwrap();
+        let (own, other) = (dir.path().join("own"), dir.path().join("other"));
+        // The other protocol ran the same setting and arms at a tenth of the cost.
+        archive_run(&other, "rendezvous-2/mappo-s1", 360.0, 1000);
+        archive_run(&other, "rendezvous-2/happo-s1", 360.0, 1000);
+        let spec = |own_runs: &str| -> Spec {
+            toml::from_str(&format!(
+                r#"runs = "{}"
+archive = "{}"
+estimate_from = ["{}"]
+[arms.mappo]
+algo = "mappo"
+[arms.happo]
+algo = "happo"
+
+[[stage]]
+name = "only"
+settings = ["rendezvous:2:1000"]
+arms = ["{own_runs}"]
+seeds = [2]
+"#,
+                dir.path().join("runs").display(),
+                own.display(),
+                other.display()
+            ))
+            .unwrap()
+        };
+        // Nothing of its own yet: the other archive's hour-tenth is the estimate.
+        let plan = plan(&spec("mappo"));
+        assert!(plan.contains("rendezvous-2/mappo-s2"), "{plan}");
+        assert!(plan.contains("about 6 min"), "{plan}");
+        // An own run of the arm on another setting wins over the other archive's
+        // exact match: 2 h for 1000 env-steps of 4 robots is 1 h for 2 robots.
+        archive_run(&own, "rendezvous-4/happo-s1", 7200.0, 1000);
+        let plan = super::plan(&spec("happo"));
+        assert!(plan.contains("rendezvous-2/happo-s2"), "{plan}");
+        assert!(plan.contains("about 1.0 h"), "{plan}");
+        // Where the own archive has nothing of the arm or its algorithm, the other one counts.
+        let plan = super::plan(&spec("mappo"));
+        assert!(plan.contains("about 6 min"), "{plan}");
+    }
+
+    #[test]
+    fn the_plan_marks_where_the_budget_ends_counting_the_hours_spent() {
+        let dir = tempfile::tempdir().unwrap();
+        let archive = dir.path().join("archive");
+        // One archived run: an hour for 1000 env-steps of 2 robots.
+        archive_run(&archive, "rendezvous-2/mappo-s1", 3600.0, 1000);
         let spec = |budget: &str| -> Spec {
             toml::from_str(&format!(
                 r#"runs = "{}"

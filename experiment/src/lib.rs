@@ -223,24 +223,16 @@ pub fn park(spec: &Spec, out: &mut dyn Write) -> Result<usize> {
 
 /// One archived run's measured cost: wall seconds per env-step and robot.
 struct Measured {
-    /// Where its archive comes in the search order: 0 for the spec's own.
-    archive: usize,
     setting: String,
     arm: String,
     algo: Option<hcswarm_train::Algorithm>,
     per_robot_step: f64,
 }
 
-/// Every archived run's measured cost in `archives`, read once per plan.
-fn measured_runs(archives: &[&Path]) -> Vec<Measured> {
+/// Every archived run's measured cost in `archive`, read once per plan.
+fn measured_runs(archive: &Path) -> Vec<Measured> {
     let mut out = Vec::new();
-    let settings = archives.iter().enumerate().flat_map(|(rank, a)| {
-        subdirs(a)
-            .unwrap_or_default()
-            .into_iter()
-            .map(move |s| (rank, s))
-    });
-    for (rank, setting) in settings {
+    for setting in subdirs(archive).unwrap_or_default() {
         let setting_name = dir_name(&setting);
         let Some((_, agents)) = Setting::task_and_robots(&setting_name) else {
             continue;
@@ -264,7 +256,6 @@ fn measured_runs(archives: &[&Path]) -> Vec<Measured> {
                 .and_then(|t| TrainConfig::from_toml_str(&t).ok())
                 .map(|c| c.algo);
             out.push(Measured {
-                archive: rank,
                 setting: setting_name.clone(),
                 arm,
                 algo,
@@ -281,20 +272,20 @@ fn measured_runs(archives: &[&Path]) -> Vec<Measured> {
 /// searched first and `estimate_from` only where it has no match at all, because another
 /// protocol's runs may cost differently per step (trained without the filter, say).
 /// `None` with nothing measured.
-fn seconds_per_env_step(measured: &[Measured], planned: &PlannedRun) -> Option<f64> {
+fn seconds_per_env_step(measured: &[Vec<Measured>], planned: &PlannedRun) -> Option<f64> {
     let setting = planned.setting.to_string();
-    let archives = measured.iter().map(|m| m.archive).max()?;
     let tiers: [&dyn Fn(&Measured) -> bool; 3] = [
         &|m| m.setting == setting && m.arm == planned.arm,
         &|m| m.arm == planned.arm,
         &|m| m.algo == Some(planned.algo),
     ];
-    (0..=archives)
+    measured
+        .iter()
         .flat_map(|archive| tiers.iter().map(move |keep| (archive, keep)))
         .map(|(archive, keep)| {
-            measured
+            archive
                 .iter()
-                .filter(|m| m.archive == archive && keep(m))
+                .filter(|m| keep(m))
                 .map(|m| m.per_robot_step)
                 .collect::<Vec<_>>()
         })
@@ -343,9 +334,11 @@ pub fn plan(spec: &Spec) -> String {
     let (mut to_train, mut left) = (0, 0u64);
     let (mut total_s, mut unknown) = (0.0, 0usize);
     let mut stage_s: Vec<(String, f64, usize)> = Vec::new();
-    let mut archives = vec![spec.archive.as_path()];
-    archives.extend(spec.estimate_from.iter().map(PathBuf::as_path));
-    let measured = measured_runs(&archives);
+    // One list per archive, in search order: the spec's own first.
+    let measured: Vec<Vec<Measured>> = std::iter::once(&spec.archive)
+        .chain(&spec.estimate_from)
+        .map(|archive| measured_runs(archive))
+        .collect();
     for planned in spec.runs() {
         let (setting, run) = (planned.setting, planned.name.as_str());
         if stage_s.last().is_none_or(|(s, _, _)| *s != planned.stage) {

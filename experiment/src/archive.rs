@@ -409,7 +409,7 @@ pub(crate) fn write_results(archive: &Path, out: &Path) -> Result<String> {
     let significance = crate::compare::significance_table(&groups);
     if !significance.is_empty() {
         table.push_str(
-            "\nHC-MARL against the better baseline and its controls (steps to complete through the filter; a negative difference is fewer steps):\n\n",
+            "\nHC-MARL against the better baseline, its controls and its ablations (steps to complete through the filter; a negative difference is fewer steps):\n\n",
         );
         table.push_str(&significance);
     }

@@ -78,14 +78,15 @@ pub fn bootstrap_difference(a: &[f64], b: &[f64], draws: usize, seed: u64) -> (f
 }
 
 /// The arms HC-MARL is held against in a setting: the better baseline (fewer steps through
-/// the filter), then its two controls.
+/// the filter), then its two controls, then its other variants (`hcmarl-*` arms: the
+/// ablations) in name order.
 const BASELINES: [&str; 2] = ["mappo", "happo"];
 const CONTROLS: [&str; 2] = ["hcmarl-k1", "hcmarl-frozen"];
 
 /// The significance table (markdown): per setting where HC-MARL has two seeds or more, its
-/// steps through the filter against the better of MAPPO and HAPPO and against each control,
-/// as a difference of means over seeds with a 95 % bootstrap interval. Empty when no setting
-/// has such a pair.
+/// steps through the filter against the better of MAPPO and HAPPO, each control and each
+/// ablation arm, as a difference of means over seeds with a 95 % bootstrap interval. Empty
+/// when no setting has such a pair.
 pub fn significance_table(groups: &BTreeMap<String, Group>) -> String {
     let mut lines = Vec::new();
     for setting in settings_of(groups) {
@@ -101,9 +102,16 @@ pub fn significance_table(groups: &BTreeMap<String, Group>) -> String {
             .iter()
             .filter_map(|a| group(a).map(|g| (*a, g)))
             .min_by(|x, y| mean(&x.1.steps_safe).total_cmp(&mean(&y.1.steps_safe)));
+        let setting_prefix = format!("{setting}/");
+        let ablations = groups
+            .keys()
+            .filter_map(|key| key.strip_prefix(&setting_prefix))
+            .filter(|arm| arm.starts_with("hcmarl-") && !CONTROLS.contains(arm))
+            .filter_map(|arm| group(arm).map(|g| (arm, g)));
         let others = best
             .into_iter()
-            .chain(CONTROLS.iter().filter_map(|a| group(a).map(|g| (*a, g))));
+            .chain(CONTROLS.iter().filter_map(|a| group(a).map(|g| (*a, g))))
+            .chain(ablations);
         for (arm, other) in others {
             let (d, lo, hi) = bootstrap_difference(
                 &hcmarl.steps_safe,
@@ -181,7 +189,7 @@ mod tests {
     }
 
     #[test]
-    fn hcmarl_is_held_against_the_better_baseline_and_both_controls() {
+    fn hcmarl_is_held_against_the_better_baseline_its_controls_and_its_ablations() {
         let mut groups = BTreeMap::new();
         groups.insert(
             "predator-prey-3/hcmarl".into(),
@@ -201,10 +209,16 @@ mod tests {
         );
         // One seed is not a spread: left out.
         groups.insert("predator-prey-3/hcmarl-frozen".into(), group(&[300.0]));
+        groups.insert("predator-prey-3/hcmarl-m5".into(), group(&[300.0]));
+        groups.insert(
+            "predator-prey-3/hcmarl-k8".into(),
+            group(&[600.0, 590.0, 610.0]),
+        );
         groups.insert("rendezvous-10/mappo".into(), group(&[150.0, 151.0]));
+        groups.insert("rendezvous-10/hcmarl-k8".into(), group(&[150.0, 151.0]));
         let table = significance_table(&groups);
         let rows: Vec<&str> = table.lines().skip(2).collect();
-        assert_eq!(rows.len(), 2, "{table}");
+        assert_eq!(rows.len(), 3, "{table}");
         assert!(
             rows[0].starts_with("| predator-prey-3 | mappo | 3 vs 3 | -105.0 |"),
             "MAPPO is the better baseline (510 against 583): {table}"
@@ -215,6 +229,11 @@ mod tests {
             "{table}"
         );
         assert!(rows[1].ends_with("| within the spread |"), "{table}");
+        assert!(
+            rows[2].starts_with("| predator-prey-3 | hcmarl-k8 | 3 vs 3 | -195.0 |"),
+            "an ablation arm with a spread, after the controls: {table}"
+        );
+        assert!(rows[2].ends_with("| HC-MARL faster |"), "{table}");
         assert_eq!(significance_table(&BTreeMap::new()), "");
     }
 

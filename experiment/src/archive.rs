@@ -413,6 +413,13 @@ pub(crate) fn write_results(archive: &Path, out: &Path) -> Result<String> {
         );
         table.push_str(&significance);
     }
+    let ablations = crate::compare::ablation_table(&groups);
+    if !ablations.is_empty() {
+        table.push_str(
+            "\nHC-MARL's ablations against its constant-input control (K = 1; steps to complete through the filter; a negative difference is fewer steps):\n\n",
+        );
+        table.push_str(&ablations);
+    }
     std::fs::create_dir_all(out)?;
     std::fs::write(out.join("results.md"), &table)?;
     std::fs::write(

@@ -78,10 +78,64 @@ pub fn bootstrap_difference(a: &[f64], b: &[f64], draws: usize, seed: u64) -> (f
 }
 
 /// The arms HC-MARL is held against in a setting: the better baseline (fewer steps through
-/// the filter), then its two controls, then its other variants (`hcmarl-*` arms: the
-/// ablations) in name order.
+/// the filter), then its two controls, then its ablations in name order.
 const BASELINES: [&str; 2] = ["mappo", "happo"];
 const CONTROLS: [&str; 2] = ["hcmarl-k1", "hcmarl-frozen"];
+/// The control whose consensus input is a constant: K = 1 of the class-count ablation.
+const CONSTANT_INPUT: &str = "hcmarl-k1";
+
+/// A setting's arm with a spread: its group when it has two seeds or more.
+fn with_spread<'a>(
+    groups: &'a BTreeMap<String, Group>,
+    setting: &str,
+    arm: &str,
+) -> Option<&'a Group> {
+    groups
+        .get(&format!("{setting}/{arm}"))
+        .filter(|g| g.steps_safe.len() >= 2)
+}
+
+/// HC-MARL's ablation arms in `setting` with a spread: every `hcmarl-*` arm but the controls.
+fn ablations<'a>(
+    groups: &'a BTreeMap<String, Group>,
+    setting: &'a str,
+) -> impl Iterator<Item = (&'a str, &'a Group)> {
+    let prefix = format!("{setting}/");
+    groups
+        .keys()
+        .filter_map(move |key| key.strip_prefix(&prefix))
+        .filter(|arm| arm.starts_with("hcmarl-") && !CONTROLS.contains(arm))
+        .filter_map(move |arm| with_spread(groups, setting, arm).map(|g| (arm, g)))
+}
+
+/// One row: `a` minus `b` in steps through the filter, its interval, and which is faster
+/// where the interval is clear of zero (`names`: what to say when `a` is, when `b` is).
+fn row(setting: &str, arm: &str, a: &Group, b: &Group, names: [&str; 2]) -> String {
+    let (d, lo, hi) =
+        bootstrap_difference(&a.steps_safe, &b.steps_safe, BOOTSTRAP_DRAWS, EVAL_SEED);
+    let reading = if hi < 0.0 {
+        names[0]
+    } else if lo > 0.0 {
+        names[1]
+    } else {
+        "within the spread"
+    };
+    format!(
+        "| {setting} | {arm} | {} vs {} | {d:+.1} | [{lo:+.1}, {hi:+.1}] | {reading} |",
+        a.steps_safe.len(),
+        b.steps_safe.len(),
+    )
+}
+
+/// `lines` under `heading` as a markdown table; empty when there are none.
+fn table(heading: &str, lines: Vec<String>) -> String {
+    if lines.is_empty() {
+        return String::new();
+    }
+    let mut table = vec![heading.to_owned(), "|---|---|---|---|---|---|".to_owned()];
+    table.extend(lines);
+    table.join("\n") + "\n"
+}
 
 /// The significance table (markdown): per setting where HC-MARL has two seeds or more, its
 /// steps through the filter against the better of MAPPO and HAPPO, each control and each
@@ -90,11 +144,7 @@ const CONTROLS: [&str; 2] = ["hcmarl-k1", "hcmarl-frozen"];
 pub fn significance_table(groups: &BTreeMap<String, Group>) -> String {
     let mut lines = Vec::new();
     for setting in settings_of(groups) {
-        let group = |arm: &str| {
-            groups
-                .get(&format!("{setting}/{arm}"))
-                .filter(|g| g.steps_safe.len() >= 2)
-        };
+        let group = |arm: &str| with_spread(groups, setting, arm);
         let Some(hcmarl) = group("hcmarl") else {
             continue;
         };
@@ -102,46 +152,39 @@ pub fn significance_table(groups: &BTreeMap<String, Group>) -> String {
             .iter()
             .filter_map(|a| group(a).map(|g| (*a, g)))
             .min_by(|x, y| mean(&x.1.steps_safe).total_cmp(&mean(&y.1.steps_safe)));
-        let setting_prefix = format!("{setting}/");
-        let ablations = groups
-            .keys()
-            .filter_map(|key| key.strip_prefix(&setting_prefix))
-            .filter(|arm| arm.starts_with("hcmarl-") && !CONTROLS.contains(arm))
-            .filter_map(|arm| group(arm).map(|g| (arm, g)));
         let others = best
             .into_iter()
             .chain(CONTROLS.iter().filter_map(|a| group(a).map(|g| (*a, g))))
-            .chain(ablations);
+            .chain(ablations(groups, setting));
         for (arm, other) in others {
-            let (d, lo, hi) = bootstrap_difference(
-                &hcmarl.steps_safe,
-                &other.steps_safe,
-                BOOTSTRAP_DRAWS,
-                EVAL_SEED,
-            );
-            let reading = if hi < 0.0 {
-                "HC-MARL faster"
-            } else if lo > 0.0 {
-                "HC-MARL slower"
-            } else {
-                "within the spread"
-            };
-            lines.push(format!(
-                "| {setting} | {arm} | {} vs {} | {d:+.1} | [{lo:+.1}, {hi:+.1}] | {reading} |",
-                hcmarl.steps_safe.len(),
-                other.steps_safe.len(),
-            ));
+            let names = ["HC-MARL faster", "HC-MARL slower"];
+            lines.push(row(setting, arm, hcmarl, other, names));
         }
     }
-    if lines.is_empty() {
-        return String::new();
+    table(
+        "| setting | HC-MARL against | seeds | steps through the filter, HC-MARL minus it | 95 % bootstrap interval | reading |",
+        lines,
+    )
+}
+
+/// The ablations against the constant input (markdown): per setting, each ablation arm's
+/// steps through the filter minus `hcmarl-k1`'s (K = 1, the class-count ablation's floor),
+/// with a 95 % bootstrap interval. Empty when no setting has both with two seeds or more.
+pub fn ablation_table(groups: &BTreeMap<String, Group>) -> String {
+    let mut lines = Vec::new();
+    for setting in settings_of(groups) {
+        let Some(constant) = with_spread(groups, setting, CONSTANT_INPUT) else {
+            continue;
+        };
+        for (arm, ablation) in ablations(groups, setting) {
+            let names = ["the ablation faster", "the ablation slower"];
+            lines.push(row(setting, arm, ablation, constant, names));
+        }
     }
-    let mut table = vec![
-        "| setting | HC-MARL against | seeds | steps through the filter, HC-MARL minus it | 95 % bootstrap interval | reading |".to_owned(),
-        "|---|---|---|---|---|---|".to_owned(),
-    ];
-    table.extend(lines);
-    table.join("\n") + "\n"
+    table(
+        "| setting | ablation | seeds | steps through the filter, the ablation minus the constant input | 95 % bootstrap interval | reading |",
+        lines,
+    )
 }
 
 #[cfg(test)]
@@ -235,6 +278,47 @@ mod tests {
         );
         assert!(rows[2].ends_with("| HC-MARL faster |"), "{table}");
         assert_eq!(significance_table(&BTreeMap::new()), "");
+    }
+
+    #[test]
+    fn each_ablation_is_held_against_the_constant_input() {
+        let mut groups = BTreeMap::new();
+        groups.insert(
+            "predator-prey-3/hcmarl-k1".into(),
+            group(&[390.0, 420.0, 400.0]),
+        );
+        groups.insert(
+            "predator-prey-3/hcmarl-k8".into(),
+            group(&[600.0, 590.0, 610.0]),
+        );
+        groups.insert(
+            "predator-prey-3/hcmarl-m5".into(),
+            group(&[380.0, 430.0, 410.0]),
+        );
+        // Neither HC-MARL, a control nor a baseline is an ablation; one seed is no spread.
+        groups.insert("predator-prey-3/hcmarl".into(), group(&[400.0, 410.0]));
+        groups.insert(
+            "predator-prey-3/hcmarl-frozen".into(),
+            group(&[500.0, 510.0]),
+        );
+        groups.insert("predator-prey-3/mappo".into(), group(&[500.0, 510.0]));
+        groups.insert("predator-prey-3/hcmarl-k16".into(), group(&[300.0]));
+        // No constant input here: no rows.
+        groups.insert("rendezvous-10/hcmarl-k8".into(), group(&[150.0, 151.0]));
+        let table = ablation_table(&groups);
+        let rows: Vec<&str> = table.lines().skip(2).collect();
+        assert_eq!(rows.len(), 2, "{table}");
+        assert!(
+            rows[0].starts_with("| predator-prey-3 | hcmarl-k8 | 3 vs 3 | +196.7 |"),
+            "{table}"
+        );
+        assert!(rows[0].ends_with("| the ablation slower |"), "{table}");
+        assert!(
+            rows[1].starts_with("| predator-prey-3 | hcmarl-m5 |"),
+            "{table}"
+        );
+        assert!(rows[1].ends_with("| within the spread |"), "{table}");
+        assert_eq!(ablation_table(&BTreeMap::new()), "");
     }
 
     #[test]

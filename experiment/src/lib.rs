@@ -19,7 +19,7 @@ pub use archive::{
     CURVE_ROWS, EVAL_EPISODES, EVAL_SEED, Group, RunResult, read_archive, results_dir,
     results_table, run_result, thin_metrics,
 };
-pub use compare::{Baselines, bootstrap_difference, significance_table};
+pub use compare::{Baselines, ablation_table, bootstrap_difference, significance_table};
 pub use policy::{BundlePolicy, bundle_policy, plot_runs};
 pub use spec::{Arm, PlannedRun, Setting, Spec, Stage};
 

@@ -470,7 +470,7 @@ fn swarm_over_namespaces(impaired: bool) {
     runtimes.wait_until("every robot stopping", 10, |lines| {
         ROBOTS
             .iter()
-            .all(|r| seen_since(lines, r, "stopped: no action", cut).is_some())
+            .all(|r| stopped_after(lines, r, cut).is_some())
     });
     std::thread::sleep(Duration::from_secs(2));
     let restored = now_of_day();
@@ -513,11 +513,11 @@ fn swarm_over_namespaces(impaired: bool) {
     // (100 ms) for that tick, its deadline, and 50 ms of logging and scheduling.
     let bound = 0.1 + deadline_ms.parse::<f64>().unwrap() / 1000.0 + 0.05;
     for r in ROBOTS {
-        let line = seen_since(&runtime_out, r, "stopped: no action", cut).unwrap();
-        let after = stamp_of_day(&line).unwrap() - cut;
+        let after = stopped_after(&runtime_out, r, cut).unwrap();
         assert!(
             (0.0..=bound).contains(&after),
-            "{r} stopped {after:.3} s after the cut (bound {bound} s): {line}"
+            "{r} stopped {after:.3} s after the cut (bound {bound} s):\n{}",
+            runtime_out.join("\n")
         );
         println!("{r} stopped {:.0} ms after the cut", after * 1000.0);
     }
@@ -554,6 +554,52 @@ fn swarm_over_namespaces(impaired: bool) {
 
 /// Seconds robot `r` stood stopped between `from` and `to` (seconds of the day), by its
 /// `stopped:` and `running` lines.
+/// How long after `cut` robot `r` stopped for want of actions: 0 when it already stood at
+/// `cut` (a segment lost over the impaired link stopped it just before, and no action came
+/// since), else the stamp of its first such stop after `cut`; `None` while it drives on.
+fn stopped_after(lines: &[String], r: &str, cut: f64) -> Option<f64> {
+    let mut standing = false;
+    for line in lines.iter().filter(|l| l.contains(&format!("robot={r}"))) {
+        let Some(at) = stamp_of_day(line) else {
+            continue;
+        };
+        if at >= cut {
+            if standing {
+                return Some(0.0);
+            }
+            if line.contains("stopped: no action") {
+                return Some(at - cut);
+            }
+        } else if line.contains("stopped:") {
+            standing = true;
+        } else if line.contains(" running") {
+            standing = false;
+        }
+    }
+    standing.then_some(0.0)
+}
+
+#[test]
+fn a_robot_standing_at_the_cut_stopped_at_the_cut() {
+    let line =
+        |s: &str, what: &str| format!("2026-12-25T04:40:{s}Z WARN runtime: {what} robot=robot-1");
+    let at = |s: f64| 4.0 * 3600.0 + 40.0 * 60.0 + s;
+    let stop = "stopped: no action within 80 ms";
+    let lines = [
+        line("42.70", stop),
+        line("42.77", "running"),
+        line("47.71", stop),
+    ];
+    // Stopped by a lost segment at 47.71 and standing when the link is cut at 47.75.
+    assert_eq!(stopped_after(&lines, "robot-1", at(47.75)), Some(0.0));
+    // Driving when the link is cut at 47.70, stopped 10 ms later.
+    let after = stopped_after(&lines, "robot-1", at(47.70)).unwrap();
+    assert!((after - 0.01).abs() < 1e-6, "{after}");
+    // Driving since 42.77 and not stopped since.
+    assert_eq!(stopped_after(&lines[..2], "robot-1", at(45.0)), None);
+    assert_eq!(stopped_after(&lines, "robot-0", at(45.0)), None);
+}
+
 fn stopped_seconds(lines: &[String], r: &str, from: f64, to: f64) -> f64 {
     let mut since = None;
     let mut total = 0.0;

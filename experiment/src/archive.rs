@@ -406,19 +406,20 @@ pub(crate) fn write_results(archive: &Path, out: &Path) -> Result<String> {
         .map(|s| Ok((s.to_owned(), crate::compare::baselines(archive, s)?)))
         .collect::<Result<BTreeMap<_, _>>>()?;
     let mut table = results_table(&groups, &baselines, &uncurved);
-    let significance = crate::compare::significance_table(&groups);
-    if !significance.is_empty() {
-        table.push_str(
-            "\nHC-MARL against the better baseline, its controls and its ablations (steps to complete through the filter; a negative difference is fewer steps):\n\n",
-        );
-        table.push_str(&significance);
-    }
-    let ablations = crate::compare::ablation_table(&groups);
-    if !ablations.is_empty() {
-        table.push_str(
-            "\nHC-MARL's ablations against its constant-input control (K = 1; steps to complete through the filter; a negative difference is fewer steps):\n\n",
-        );
-        table.push_str(&ablations);
+    let comparisons = [
+        (
+            "HC-MARL against the better baseline, its controls and its ablations (steps to complete through the filter; a negative difference is fewer steps):",
+            crate::compare::significance_table(&groups),
+        ),
+        (
+            "HC-MARL's ablations against its constant-input control (K = 1; steps to complete through the filter; a negative difference is fewer steps):",
+            crate::compare::ablation_table(&groups),
+        ),
+    ];
+    for (heading, comparison) in comparisons {
+        if !comparison.is_empty() {
+            table.push_str(&format!("\n{heading}\n\n{comparison}"));
+        }
     }
     std::fs::create_dir_all(out)?;
     std::fs::write(out.join("results.md"), &table)?;

@@ -231,34 +231,27 @@ mod tests {
         }
     }
 
+    /// Groups keyed `SETTING/ARM`, each with its seeds' steps through the filter.
+    fn groups(arms: &[(&str, &[f64])]) -> BTreeMap<String, Group> {
+        arms.iter()
+            .map(|(key, steps)| (key.to_string(), group(steps)))
+            .collect()
+    }
+
     #[test]
     fn hcmarl_is_held_against_the_better_baseline_its_controls_and_its_ablations() {
-        let mut groups = BTreeMap::new();
-        groups.insert(
-            "predator-prey-3/hcmarl".into(),
-            group(&[400.0, 410.0, 405.0]),
-        );
-        groups.insert(
-            "predator-prey-3/mappo".into(),
-            group(&[500.0, 520.0, 510.0]),
-        );
-        groups.insert(
-            "predator-prey-3/happo".into(),
-            group(&[450.0, 700.0, 600.0]),
-        );
-        groups.insert(
-            "predator-prey-3/hcmarl-k1".into(),
-            group(&[390.0, 420.0, 400.0]),
-        );
-        // One seed is not a spread: left out.
-        groups.insert("predator-prey-3/hcmarl-frozen".into(), group(&[300.0]));
-        groups.insert("predator-prey-3/hcmarl-m5".into(), group(&[300.0]));
-        groups.insert(
-            "predator-prey-3/hcmarl-k8".into(),
-            group(&[600.0, 590.0, 610.0]),
-        );
-        groups.insert("rendezvous-10/mappo".into(), group(&[150.0, 151.0]));
-        groups.insert("rendezvous-10/hcmarl-k8".into(), group(&[150.0, 151.0]));
+        let groups = groups(&[
+            ("predator-prey-3/hcmarl", &[400.0, 410.0, 405.0]),
+            ("predator-prey-3/mappo", &[500.0, 520.0, 510.0]),
+            ("predator-prey-3/happo", &[450.0, 700.0, 600.0]),
+            ("predator-prey-3/hcmarl-k1", &[390.0, 420.0, 400.0]),
+            // One seed is not a spread: left out.
+            ("predator-prey-3/hcmarl-frozen", &[300.0]),
+            ("predator-prey-3/hcmarl-m5", &[300.0]),
+            ("predator-prey-3/hcmarl-k8", &[600.0, 590.0, 610.0]),
+            ("rendezvous-10/mappo", &[150.0, 151.0]),
+            ("rendezvous-10/hcmarl-k8", &[150.0, 151.0]),
+        ]);
         let table = significance_table(&groups);
         let rows: Vec<&str> = table.lines().skip(2).collect();
         assert_eq!(rows.len(), 3, "{table}");
@@ -282,29 +275,18 @@ mod tests {
 
     #[test]
     fn each_ablation_is_held_against_the_constant_input() {
-        let mut groups = BTreeMap::new();
-        groups.insert(
-            "predator-prey-3/hcmarl-k1".into(),
-            group(&[390.0, 420.0, 400.0]),
-        );
-        groups.insert(
-            "predator-prey-3/hcmarl-k8".into(),
-            group(&[600.0, 590.0, 610.0]),
-        );
-        groups.insert(
-            "predator-prey-3/hcmarl-m5".into(),
-            group(&[380.0, 430.0, 410.0]),
-        );
-        // Neither HC-MARL, a control nor a baseline is an ablation; one seed is no spread.
-        groups.insert("predator-prey-3/hcmarl".into(), group(&[400.0, 410.0]));
-        groups.insert(
-            "predator-prey-3/hcmarl-frozen".into(),
-            group(&[500.0, 510.0]),
-        );
-        groups.insert("predator-prey-3/mappo".into(), group(&[500.0, 510.0]));
-        groups.insert("predator-prey-3/hcmarl-k16".into(), group(&[300.0]));
-        // No constant input here: no rows.
-        groups.insert("rendezvous-10/hcmarl-k8".into(), group(&[150.0, 151.0]));
+        let groups = groups(&[
+            ("predator-prey-3/hcmarl-k1", &[390.0, 420.0, 400.0]),
+            ("predator-prey-3/hcmarl-k8", &[600.0, 590.0, 610.0]),
+            ("predator-prey-3/hcmarl-m5", &[380.0, 430.0, 410.0]),
+            // Neither HC-MARL, a control nor a baseline is an ablation; one seed is no spread.
+            ("predator-prey-3/hcmarl", &[400.0, 410.0]),
+            ("predator-prey-3/hcmarl-frozen", &[500.0, 510.0]),
+            ("predator-prey-3/mappo", &[500.0, 510.0]),
+            ("predator-prey-3/hcmarl-k16", &[300.0]),
+            // No constant input here: no rows.
+            ("rendezvous-10/hcmarl-k8", &[150.0, 151.0]),
+        ]);
         let table = ablation_table(&groups);
         let rows: Vec<&str> = table.lines().skip(2).collect();
         assert_eq!(rows.len(), 2, "{table}");

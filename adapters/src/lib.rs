@@ -1,10 +1,12 @@
-//! How hcswarm's runtime reaches a robot, and the simulated world the robots live in.
+//! How hcswarm's runtime reaches a robot.
 //!
 //! - [`RobotAdapter`]: the one trait the runtime drives a robot through: sense, actuate, stop.
-//! - [`SimAdapter`]: a robot of the simulator node, over Zenoh.
-//! - [`SimNode`]: the bundled simulator as a Zenoh node, lock-step or real time.
-//! - [`epuck`]: the E-puck2 Wi-Fi protocol, the hardware adapter over TCP with poses from a
-//!   motion-capture topic, and a protocol-accurate emulator backed by the simulator.
+//! - [`SimAdapter`]: a robot of the simulator node (`hcswarm_sim_node`), over Zenoh.
+//! - [`epuck`]: the E-puck2 Wi-Fi protocol and the hardware adapter over TCP, with poses
+//!   from a motion-capture topic ([`mocap`]).
+//!
+//! Architecture invariant: adapters build no simulator: what they need of a task is
+//! `hcswarm_task`'s, so a robot's runtime links no simulator, renderer or thread pool.
 //!
 //! Architecture invariant: adapters never filter or decide; they move percepts in and wheel
 //! speeds out, and report a lost link as an error so the runtime stops the robot.
@@ -12,11 +14,9 @@
 pub mod epuck;
 pub mod mocap;
 pub mod sim_adapter;
-pub mod sim_node;
 
 pub use mocap::{FreshnessRules, PoseCounts};
 pub use sim_adapter::SimAdapter;
-pub use sim_node::{SimNode, SimNodeConfig, SimNodeReport, StepMode, default_robot_ids};
 
 use hcswarm_core::{Percept, Pose2, Vec2, WheelSpeeds};
 use std::time::Duration;
@@ -71,9 +71,12 @@ pub enum AdapterError {
     /// The link to the robot or the simulator is down (the adapter keeps reconnecting).
     #[error("link lost: {0}")]
     LinkLost(String),
-    /// Zenoh refused a key, a publisher or a subscriber.
+    /// Zenoh refused a publisher or a subscriber.
     #[error("zenoh: {0}")]
     Zenoh(String),
+    /// The swarm name or a robot id is no key chunk.
+    #[error(transparent)]
+    Name(#[from] hcswarm_core::InvalidChunk),
     /// The adapter's configuration cannot work.
     #[error("invalid adapter configuration: {0}")]
     Config(String),

@@ -41,7 +41,7 @@
 
 use crate::AdapterError;
 use hcswarm_core::{PoseExt, PoseMsg, SwarmKeys, VelocityEstimator, WIRE_VERSION, WireMessage};
-use hcswarm_sim::Tracked;
+use hcswarm_task::Tracked;
 use serde::{Deserialize, Serialize};
 use std::collections::{BTreeMap, HashMap};
 use std::sync::{Arc, Mutex};
@@ -333,7 +333,7 @@ impl PoseBoard {
         bodies: BodyMap,
         rules: FreshnessRules,
     ) -> Result<Self, AdapterError> {
-        let keys = SwarmKeys::new(swarm).map_err(|e| AdapterError::Config(e.to_string()))?;
+        let keys = SwarmKeys::new(swarm)?;
         let table = Arc::new(Mutex::new(TrackTable::new(rules)));
         let epoch = Instant::now();
         let t = table.clone();

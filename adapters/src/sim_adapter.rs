@@ -38,11 +38,8 @@ impl SimAdapter {
         robot: &str,
         express: bool,
     ) -> Result<Self, AdapterError> {
-        let keys = SwarmKeys::new(swarm).map_err(|e| AdapterError::Config(e.to_string()))?;
-        let key = |topic| {
-            keys.robot(robot, topic)
-                .map_err(|e| AdapterError::Config(e.to_string()))
-        };
+        let keys = SwarmKeys::new(swarm)?;
+        let key = |topic| keys.robot(robot, topic).map_err(AdapterError::from);
         let zenoh = |e: zenoh::Error| AdapterError::Zenoh(e.to_string());
         let wheels = session
             .declare_publisher(key(RobotTopic::Wheels)?)

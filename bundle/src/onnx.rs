@@ -142,15 +142,59 @@ pub struct ConsensusNet {
     pub heads: usize,
     /// Student of layer m (index m - 1): `m * obs_dim` inputs, `spec.classes` logits.
     pub students: Vec<Mlp>,
-    /// `[classes, size]` row-major.
+    /// The attention over the layers' class tokens.
+    pub attention: AttentionWeights,
+}
+
+/// The weights of the consensus's attention, row-major: embeddings of the classes and of
+/// the layers, and the four projections of one multi-head attention.
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct AttentionWeights {
+    /// `[classes, size]`.
     pub class_embedding: Vec<f32>,
-    /// `[layers, size]` row-major.
+    /// `[layers, size]`.
     pub layer_embedding: Vec<f32>,
-    /// Query, key, value and output projections, each `[size, size]` row-major.
+    /// Query, key, value and output projections, each `[size, size]`.
     pub w_query: Vec<f32>,
     pub w_key: Vec<f32>,
     pub w_value: Vec<f32>,
     pub w_out: Vec<f32>,
+}
+
+impl AttentionWeights {
+    /// From the six tensors in the order a checkpoint stores them: class and layer
+    /// embeddings, then the query, key, value and output projections.
+    pub fn from_tensors(
+        [
+            class_embedding,
+            layer_embedding,
+            w_query,
+            w_key,
+            w_value,
+            w_out,
+        ]: [Vec<f32>; 6],
+    ) -> Self {
+        Self {
+            class_embedding,
+            layer_embedding,
+            w_query,
+            w_key,
+            w_value,
+            w_out,
+        }
+    }
+
+    /// The six tensors in [`AttentionWeights::from_tensors`] order.
+    pub fn into_tensors(self) -> [Vec<f32>; 6] {
+        [
+            self.class_embedding,
+            self.layer_embedding,
+            self.w_query,
+            self.w_key,
+            self.w_value,
+            self.w_out,
+        ]
+    }
 }
 
 fn matvec(x: &[f32], w: &[f32], n: usize) -> Vec<f32> {
@@ -194,14 +238,24 @@ impl ConsensusNet {
             classes.push(class as i64);
             let token: Vec<f32> = (0..e)
                 .map(|j| {
-                    self.class_embedding[class * e + j] + self.layer_embedding[(m - 1) * e + j]
+                    self.attention.class_embedding[class * e + j]
+                        + self.attention.layer_embedding[(m - 1) * e + j]
                 })
                 .collect();
             tokens.push(token);
         }
-        let q: Vec<Vec<f32>> = tokens.iter().map(|t| matvec(t, &self.w_query, e)).collect();
-        let k: Vec<Vec<f32>> = tokens.iter().map(|t| matvec(t, &self.w_key, e)).collect();
-        let v: Vec<Vec<f32>> = tokens.iter().map(|t| matvec(t, &self.w_value, e)).collect();
+        let q: Vec<Vec<f32>> = tokens
+            .iter()
+            .map(|t| matvec(t, &self.attention.w_query, e))
+            .collect();
+        let k: Vec<Vec<f32>> = tokens
+            .iter()
+            .map(|t| matvec(t, &self.attention.w_key, e))
+            .collect();
+        let v: Vec<Vec<f32>> = tokens
+            .iter()
+            .map(|t| matvec(t, &self.attention.w_value, e))
+            .collect();
         let hd = e / self.heads;
         let scale = 1.0 / (hd as f32).sqrt();
         let mut attended = vec![vec![0.0f32; e]; m_layers];
@@ -230,7 +284,10 @@ impl ConsensusNet {
         }
         let mut consensus = vec![0.0; e];
         for a in &attended {
-            for (c, o) in consensus.iter_mut().zip(matvec(a, &self.w_out, e)) {
+            for (c, o) in consensus
+                .iter_mut()
+                .zip(matvec(a, &self.attention.w_out, e))
+            {
                 *c += o / m_layers as f32;
             }
         }
@@ -264,12 +321,14 @@ impl ConsensusNet {
             obs_dim,
             heads,
             students,
-            class_embedding: init(spec.classes * e, 1.0),
-            layer_embedding: init(spec.layers * e, 1.0),
-            w_query: init(e * e, proj),
-            w_key: init(e * e, proj),
-            w_value: init(e * e, proj),
-            w_out: init(e * e, proj),
+            attention: AttentionWeights {
+                class_embedding: init(spec.classes * e, 1.0),
+                layer_embedding: init(spec.layers * e, 1.0),
+                w_query: init(e * e, proj),
+                w_key: init(e * e, proj),
+                w_value: init(e * e, proj),
+                w_out: init(e * e, proj),
+            },
             spec,
         }
     }
@@ -513,7 +572,7 @@ pub fn consensus_onnx(net: &ConsensusNet) -> Vec<u8> {
     let class_emb = g.f32_const(
         "class_embedding",
         &[net.spec.classes, e],
-        &net.class_embedding,
+        &net.attention.class_embedding,
     );
     let mut tokens = Vec::new();
     let mut classes = Vec::new();
@@ -544,7 +603,7 @@ pub fn consensus_onnx(net: &ConsensusNet) -> Vec<u8> {
         let layer_emb = g.f32_const(
             "layer_embedding",
             &[1, e],
-            &net.layer_embedding[(m - 1) * e..m * e],
+            &net.attention.layer_embedding[(m - 1) * e..m * e],
         );
         tokens.push(g.node("Add", &[&emb, &layer_emb], vec![], None));
         classes.push(class);
@@ -570,9 +629,9 @@ pub fn consensus_onnx(net: &ConsensusNet) -> Vec<u8> {
         let split = g.node("Reshape", &[&p, &heads_shape], vec![], None);
         g.node("Transpose", &[&split], vec![attr_ints("perm", perm)], None)
     };
-    let q = project(&mut g, &net.w_query, &[0, 2, 1, 3]);
-    let k = project(&mut g, &net.w_key, &[0, 2, 3, 1]);
-    let v = project(&mut g, &net.w_value, &[0, 2, 1, 3]);
+    let q = project(&mut g, &net.attention.w_query, &[0, 2, 1, 3]);
+    let k = project(&mut g, &net.attention.w_key, &[0, 2, 3, 1]);
+    let v = project(&mut g, &net.attention.w_value, &[0, 2, 1, 3]);
     let scores = g.node("MatMul", &[&q, &k], vec![], None);
     let scale = g.f32_const("scale", &[], &[1.0 / (hd as f32).sqrt()]);
     let scaled = g.node("Mul", &[&scores, &scale], vec![], None);
@@ -586,7 +645,7 @@ pub fn consensus_onnx(net: &ConsensusNet) -> Vec<u8> {
     );
     let token_shape = g.i64_const("token_shape", &[3], &[0, layers as i64, e as i64]);
     let joined = g.node("Reshape", &[&merged, &token_shape], vec![], None);
-    let w_out = g.f32_const("w_out", &[e, e], &net.w_out);
+    let w_out = g.f32_const("w_out", &[e, e], &net.attention.w_out);
     let out = g.node("MatMul", &[&joined, &w_out], vec![], None);
     g.node(
         "ReduceMean",

@@ -60,7 +60,8 @@ enum Command {
 
 /// mimalloc instead of the system allocator: every PPO minibatch allocates and frees tensors of
 /// megabytes, which glibc's malloc hands back to the kernel and faults in again (18x the page
-/// faults); MAPPO trains about 1.14x faster end to end with mimalloc (docs/training.md, "Speed").
+/// faults); MAPPO trains about 1.14x faster end to end with mimalloc (docs/results/REPORT.md,
+/// "Trainer").
 #[global_allocator]
 static ALLOCATOR: mimalloc::MiMalloc = mimalloc::MiMalloc;
 

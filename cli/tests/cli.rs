@@ -319,24 +319,6 @@ fn demo_in_process_writes_every_task() {
     assert_eq!(summary.as_array().unwrap().len(), 3);
 }
 
-fn free_port() -> u16 {
-    std::net::TcpListener::bind("127.0.0.1:0")
-        .unwrap()
-        .local_addr()
-        .unwrap()
-        .port()
-}
-
-/// Kills the child process when dropped, so a failing test leaves no server behind.
-struct Child(std::process::Child);
-
-impl Drop for Child {
-    fn drop(&mut self) {
-        let _ = self.0.kill();
-        let _ = self.0.wait();
-    }
-}
-
 #[test]
 fn models_client_drives_a_real_policy_server() {
     let dir = std::env::temp_dir().join(format!("hcswarm-models-test-{}", std::process::id()));
@@ -360,48 +342,30 @@ fn models_client_drives_a_real_policy_server() {
             String::from_utf8_lossy(&out.stderr)
         );
     }
-    let admin = format!("127.0.0.1:{}", free_port());
+    // Both on ports the operating system picks; the server prints its admin address once
+    // the API listens, so the first call finds it up.
+    let mut server = Proc::hcswarm(&[
+        "policy-server",
+        "--bundle",
+        v1.to_str().unwrap(),
+        "--admin",
+        "127.0.0.1:0",
+        "--token",
+        "tok",
+        "--swarm",
+        "cli",
+        "--listen",
+        "tcp/127.0.0.1:0",
+        "--repository",
+        dir.join("repo").to_str().unwrap(),
+    ]);
+    let admin = server.word_after("admin API on http://", 30);
     let server_url = format!("http://{admin}");
-    let listen = format!("tcp/127.0.0.1:{}", free_port());
-    let _server = Child(
-        Command::new(env!("CARGO_BIN_EXE_hcswarm"))
-            .args([
-                "policy-server",
-                "--bundle",
-                v1.to_str().unwrap(),
-                "--admin",
-                &admin,
-                "--token",
-                "tok",
-            ])
-            .args([
-                "--swarm",
-                "cli",
-                "--listen",
-                &listen,
-                "--repository",
-                dir.join("repo").to_str().unwrap(),
-            ])
-            .stdout(std::process::Stdio::null())
-            .stderr(std::process::Stdio::null())
-            .spawn()
-            .unwrap(),
-    );
-    let deadline = std::time::Instant::now() + std::time::Duration::from_secs(30);
-    loop {
-        let out = hcswarm(&["models", "list", "--server", &server_url]);
-        if out.status.success() {
-            let list: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
-            assert_eq!(list[0]["version"], "1");
-            assert_eq!(list[0]["active"], true);
-            break;
-        }
-        assert!(
-            std::time::Instant::now() < deadline,
-            "policy server did not come up"
-        );
-        std::thread::sleep(std::time::Duration::from_millis(200));
-    }
+    let out = hcswarm(&["models", "list", "--server", &server_url]);
+    assert_success(&out);
+    let list: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    assert_eq!(list[0]["version"], "1");
+    assert_eq!(list[0]["active"], true);
     let push_v2 = |token: &str| {
         let args = [
             "models",
@@ -448,6 +412,7 @@ fn models_client_drives_a_real_policy_server() {
     assert!(!out.status.success(), "the active bundle cannot be deleted");
     let err = String::from_utf8_lossy(&out.stderr);
     assert!(err.contains("is active"), "{err}");
+    drop(server);
     std::fs::remove_dir_all(dir).ok();
 }
 
@@ -1098,13 +1063,7 @@ fn a_killed_policy_server_fails_over_under_the_swarms_acl() {
 
 fn kill_the_serving_policy_server(pki: Option<&std::path::Path>) {
     let _turn = wall_clock_turn();
-    let port = std::net::TcpListener::bind("127.0.0.1:0")
-        .unwrap()
-        .local_addr()
-        .unwrap()
-        .port();
     let scheme = if pki.is_some() { "tls" } else { "tcp" };
-    let hub = format!("{scheme}/127.0.0.1:{port}");
     let any_port = format!("{scheme}/127.0.0.1:0");
     let bundle = concat!(
         env!("CARGO_MANIFEST_DIR"),
@@ -1137,14 +1096,23 @@ fn kill_the_serving_policy_server(pki: Option<&std::path::Path>) {
     };
     let spawn =
         |args: Vec<String>| Proc::hcswarm(&args.iter().map(String::as_str).collect::<Vec<_>>());
-    let peer = ["--listen", any_port.as_str(), "--connect", hub.as_str()].map(String::from);
-    let node = spawn(
-        ["sim-node", "--real-time", "--seed", "1", "--listen", &hub]
-            .map(String::from)
-            .into_iter()
-            .chain(common("sim-node"))
-            .collect(),
+    // The node is the hub, on a port the operating system picks; it says which.
+    let mut node = spawn(
+        [
+            "sim-node",
+            "--real-time",
+            "--seed",
+            "1",
+            "--listen",
+            &any_port,
+        ]
+        .map(String::from)
+        .into_iter()
+        .chain(common("sim-node"))
+        .collect(),
     );
+    let hub = node.zenoh_endpoint(scheme, 30);
+    let peer = ["--listen", any_port.as_str(), "--connect", hub.as_str()].map(String::from);
     let server = |name: &str, repo: &tempfile::TempDir| {
         let repo = repo.path().to_str().unwrap();
         spawn(
@@ -1182,7 +1150,10 @@ fn kill_the_serving_policy_server(pki: Option<&std::path::Path>) {
             )
         })
         .collect();
-    // Mid-episode: the node has run for 5 s of its episode (the task takes about 30 s).
+    // The moment under test, mid-episode: the node has run for 5 s of its episode (the task
+    // takes about 30 s). No process prints when the robots first drive, so these 5 s also
+    // cover their start: had they started late, the kill came earlier in their episode,
+    // which the checks below cannot tell apart.
     std::thread::sleep(std::time::Duration::from_secs(5));
     assert!(primary.signal("-KILL"));
     standby.wait_for("taking over", 10);

@@ -229,6 +229,7 @@ fn zenoh_ping_child() {
             .wait()
             .unwrap();
         println!("echoing");
+        // Echoes until the test is done with it and kills it (two minutes at most).
         std::thread::sleep(Duration::from_secs(120));
         return;
     }
@@ -241,6 +242,12 @@ fn zenoh_ping_child() {
         .wait()
         .unwrap();
     let ping = publisher("hcswarm/nnping/ping");
+    // A client puts only where the router told it a subscription is: until the echo's has
+    // come, every ping would be lost and cost its 500 ms wait.
+    assert!(
+        hcswarm_transport::loopback::wait_matching(&ping, Duration::from_secs(30)),
+        "the echo's subscription never reached the pinger"
+    );
     let mut rtts = Vec::new();
     let mut payload = vec![0u8; 300];
     let deadline = Instant::now() + Duration::from_secs(60);
@@ -256,6 +263,7 @@ fn zenoh_ping_child() {
                 break;
             }
         }
+        // Pacing: 50 Hz, a robot's observation rate.
         std::thread::sleep(Duration::from_millis(20));
     }
     rtts.sort_by(f64::total_cmp);
@@ -406,6 +414,8 @@ fn swarm_over_namespaces(impaired: bool) {
             router,
         ]
     };
+    // Fixed ports are safe here: each test's namespaces are its own (named by the process
+    // and the test), so nothing else can take 7447 or the relay's 7448 in them.
     let mut router = in_namespace(
         &net.ns("r"),
         &["zenoh-router", "--listen", "tcp/0.0.0.0:7447"],
@@ -451,7 +461,9 @@ fn swarm_over_namespaces(impaired: bool) {
         .chain(log)
         .collect();
     let mut runtimes = in_namespace(&net.ns("b"), &runtime_args);
-    // Let the robots drive a while, then cut the policy server's link for 2 s.
+    // Let the robots drive a while, then cut the policy server's link for 2 s. The window
+    // under test: how long the robots stood in these 6 s is checked below (no process prints
+    // when the robots first drive, so it also covers their start, as it always did).
     let started = now_of_day();
     std::thread::sleep(Duration::from_secs(6));
     let cut = now_of_day();
@@ -472,6 +484,7 @@ fn swarm_over_namespaces(impaired: bool) {
             .iter()
             .all(|r| stopped_after(lines, r, cut).is_some())
     });
+    // The outage under test.
     std::thread::sleep(Duration::from_secs(2));
     let restored = now_of_day();
     net.set_server_link(true);

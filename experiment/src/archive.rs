@@ -4,7 +4,7 @@
 use crate::compare::Baselines;
 use crate::policy::{bundle_policy, plot_runs};
 use anyhow::{Context, Result};
-use hcswarm_train::eval::{EvalReport, evaluate};
+use hcswarm_sim::{EvalReport, evaluate};
 use serde::{Deserialize, Serialize};
 use std::collections::{BTreeMap, BTreeSet};
 use std::path::{Path, PathBuf};

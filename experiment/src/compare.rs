@@ -5,8 +5,8 @@
 use crate::Setting;
 use crate::archive::{EVAL_EPISODES, EVAL_SEED, Group, mean, settings_of};
 use anyhow::{Context, Result};
+use hcswarm_sim::evaluate;
 use hcswarm_sim::{LocalPolicy, OraclePolicy, TaskConfig, TeamPolicy};
-use hcswarm_train::eval::evaluate;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};

@@ -20,7 +20,7 @@ pub use archive::{
     results_table, run_result, thin_metrics,
 };
 pub use compare::{Baselines, ablation_table, bootstrap_difference, significance_table};
-pub use policy::{BundlePolicy, bundle_policy, plot_runs};
+pub use policy::{BundleTeam, bundle_policy, plot_runs};
 pub use spec::{Arm, PlannedRun, Setting, Spec, Stage};
 
 use anyhow::{Context, Result};

@@ -1,9 +1,8 @@
 //! Exported bundles as team policies (for evaluation), and learning curves of run
 //! directories.
 
-use anyhow::{Context, Result};
-use hcswarm_bundle::read_bundle;
-use hcswarm_policy_server::{BatchInput, Engine, ObservationHistory};
+use anyhow::Result;
+use hcswarm_inference::BundlePolicy;
 use hcswarm_sim::{PolicyInput, TaskConfig, TeamPolicy};
 use hcswarm_train::TrainConfig;
 use hcswarm_train::plot::{Curve, plot_learning_curves};
@@ -11,99 +10,25 @@ use std::path::{Path, PathBuf};
 
 /// The bundle in `dir` as a team policy, and its task for `agents` robots (by default as
 /// trained; 3 for a bundle that does not record it).
-pub fn bundle_policy(dir: &Path, agents: Option<usize>) -> Result<(BundlePolicy, TaskConfig)> {
-    let name = dir.display();
-    let files = read_bundle(dir).with_context(|| format!("reading bundle {name}"))?;
-    let trained_agents = files
-        .manifest
-        .hyperparameters
-        .get("agents")
-        .and_then(|v| v.as_u64())
-        .map(|v| v as usize);
-    let engine = Engine::load(&files, None).with_context(|| format!("loading bundle {name}"))?;
-    let config = TaskConfig::new(files.manifest.task, agents.or(trained_agents).unwrap_or(3));
-    Ok((BundlePolicy::new(engine), config))
+pub fn bundle_policy(dir: &Path, agents: Option<usize>) -> Result<(BundleTeam, TaskConfig)> {
+    let policy = BundlePolicy::load(dir)?;
+    let agents = agents.or(policy.trained_agents()).unwrap_or(3);
+    let config = TaskConfig::new(policy.manifest().task, agents);
+    Ok((BundleTeam(policy), config))
 }
 
-/// A bundle run by the policy server's engine (tract), with the server's history rule, each
-/// robot inferred on its own at batch 1 as the lock-step demo's server does
-/// (`--reproducible`): a batched plan's arithmetic can differ from it in the last bit, and
-/// how often depends on the CPU's kernels, so only this makes an evaluation the stack's
-/// episode on any machine.
-pub struct BundlePolicy {
-    engine: Engine,
-    histories: Vec<ObservationHistory>,
-    episode: u64,
-    step: u64,
-}
+/// A bundle ([`BundlePolicy`], tract) as the simulator's team policy.
+pub struct BundleTeam(pub BundlePolicy);
 
-impl BundlePolicy {
-    fn new(engine: Engine) -> Self {
-        Self {
-            engine,
-            histories: Vec::new(),
-            episode: 0,
-            step: 0,
-        }
-    }
-}
-
-impl TeamPolicy for BundlePolicy {
+impl TeamPolicy for BundleTeam {
     fn reset(&mut self, n_agents: usize) {
-        self.histories = vec![ObservationHistory::new(); n_agents];
-        self.episode += 1;
-        self.step = 0;
+        self.0.reset(n_agents);
     }
 
     fn act(&mut self, input: &PolicyInput<'_>, actions: &mut [[f32; 2]]) {
-        let d = self.engine.manifest().observation.size;
-        let h = self.engine.manifest().history;
-        let n = actions.len();
-        if self.histories.len() != n {
-            self.reset(n);
-        }
-        for (i, history) in self.histories.iter_mut().enumerate() {
-            history.push(
-                self.episode,
-                self.step,
-                &input.observations[i * d..(i + 1) * d],
-                h,
-            );
-        }
-        self.step += 1;
-        let per_index = self.engine.actor_count() > 1;
-        let groups: Vec<Vec<usize>> = if per_index {
-            (0..n).map(|i| vec![i]).collect()
-        } else {
-            vec![(0..n).collect()]
-        };
-        for robots in groups {
-            let mut obs = Vec::with_capacity(robots.len() * d);
-            let mut history = Vec::with_capacity(robots.len() * h * d);
-            for &i in &robots {
-                obs.extend_from_slice(&input.observations[i * d..(i + 1) * d]);
-                self.histories[i].extend_into(&mut history);
-            }
-            let batch = BatchInput {
-                obs: &obs,
-                history: &history,
-                batch: robots.len(),
-            };
-            match self
-                .engine
-                .infer_each(if per_index { robots[0] } else { 0 }, &batch)
-            {
-                Ok(out) => {
-                    for (&i, a) in robots.iter().zip(out.actions) {
-                        actions[i] = a;
-                    }
-                }
-                Err(e) => {
-                    // Stop, as the runtime does when no valid action comes.
-                    tracing::error!("inference failed: {e}");
-                    robots.iter().for_each(|&i| actions[i] = [0.0, 0.0]);
-                }
-            }
+        if let Err(e) = self.0.act(input.observations, actions) {
+            // The robots without an answer stop, as the runtime does.
+            tracing::error!("inference failed: {e}");
         }
     }
 }

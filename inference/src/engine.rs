@@ -22,6 +22,9 @@ pub enum EngineError {
 
 type Plan = Arc<TypedRunnableModel>;
 
+/// Most observations answered by one batched inference; the trial runs every plan up to it.
+pub const MAX_BATCH: usize = 256;
+
 /// Inputs of one batched inference.
 pub struct BatchInput<'a> {
     /// `[batch, obs_dim]`: each robot's newest observation.
@@ -341,7 +344,7 @@ impl Engine {
         for (what, obs) in cases {
             // Every plan the worker runs: the lone robot's (batch 1) and the batched one at
             // the smallest and largest batch it forms.
-            for batch in [1, 2, crate::MAX_BATCH] {
+            for batch in [1, 2, MAX_BATCH] {
                 let obs: Vec<f32> = (0..batch).flat_map(|_| obs.iter().copied()).collect();
                 let history: Vec<f32> = (0..batch * h)
                     .flat_map(|_| obs[..d].iter().copied())

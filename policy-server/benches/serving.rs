@@ -16,10 +16,9 @@ use hcswarm_core::{
     ActionMsg, OBSERVATION_LAYOUT_VERSION, ObservationMsg, Task, WIRE_VERSION, WireMessage,
     observation_size,
 };
-use hcswarm_policy_server::{
-    BatchInput, Engine, PolicyServer, ServerConfig, ZenohEndpoints, free_loopback_port,
-    zenoh_config,
-};
+use hcswarm_inference::{BatchInput, Engine};
+use hcswarm_policy_server::{PolicyServer, ServerConfig, ZenohEndpoints, zenoh_config};
+use hcswarm_transport::loopback::ANY_LOOPBACK_PORT;
 use std::time::{Duration, Instant};
 
 fn percentile(sorted: &[Duration], q: f64) -> f64 {
@@ -118,19 +117,12 @@ async fn zenoh_figures(dir: &std::path::Path) {
         &FixtureSpec::hcmarl("served", "1", Task::Rendezvous, 3),
     )
     .unwrap();
-    let port = free_loopback_port().unwrap();
-    let endpoint = format!("tcp/127.0.0.1:{port}");
     let mut config = ServerConfig::new("bench", dir.join("repo"), "t");
     config.initial_bundle = Some(bundle_dir);
     config.admin_addr = "127.0.0.1:0".parse().unwrap();
-    config.zenoh = ZenohEndpoints {
-        listen: vec![endpoint.clone()],
-        connect: vec![],
-        low_latency: false,
-        mode: Default::default(),
-        security: Default::default(),
-    };
+    config.zenoh = ZenohEndpoints::new(&[ANY_LOOPBACK_PORT.to_owned()], &[]);
     let server = PolicyServer::start(config).await.unwrap();
+    let endpoint = server.zenoh_listening().remove(0);
     let echo = zenoh::open(
         zenoh_config(&ZenohEndpoints {
             listen: vec!["tcp/127.0.0.1:0".into()],
@@ -268,22 +260,36 @@ async fn client(endpoint: &str) {
         .express(true)
         .await
         .unwrap();
-    // Wait until both the echo and the server answer.
-    let mut seq = 0;
+    // Wait until both the echo and the server answer a probe. Each answers in order, so
+    // once probe `seq`'s pong and action are in, no earlier probe's answer is still coming.
+    let mut seq = 0u64;
     loop {
-        ping.put(vec![0u8; 8]).await.unwrap();
+        ping.put(seq.to_le_bytes().to_vec()).await.unwrap();
         obs.put(observation(seq).to_bytes()).await.unwrap();
-        seq += 1;
         let wait = Duration::from_millis(100);
-        let pong = tokio::time::timeout(wait, pongs.recv_async()).await.is_ok();
-        let action = tokio::time::timeout(wait, actions.recv_async())
-            .await
-            .is_ok();
+        let pong = tokio::time::timeout(wait, async {
+            while let Ok(sample) = pongs.recv_async().await {
+                if sample.payload().to_bytes()[..] == seq.to_le_bytes() {
+                    return true;
+                }
+            }
+            false
+        });
+        let pong = pong.await.unwrap_or(false);
+        let action = tokio::time::timeout(wait, async {
+            while let Ok(sample) = actions.recv_async().await {
+                if ActionMsg::from_bytes(&sample.payload().to_bytes()).is_ok_and(|a| a.seq == seq) {
+                    return true;
+                }
+            }
+            false
+        });
+        let action = action.await.unwrap_or(false);
+        seq += 1;
         if pong && action {
             break;
         }
     }
-    tokio::time::sleep(Duration::from_millis(300)).await;
     while pongs.try_recv().ok().flatten().is_some() {}
     while actions.try_recv().ok().flatten().is_some() {}
     let payload_len = observation(0).to_bytes().len();
@@ -330,12 +336,12 @@ async fn flood_figures(dir: &std::path::Path) {
         &FixtureSpec::hcmarl("flooded", "1", Task::Rendezvous, 3),
     )
     .unwrap();
-    let endpoint = format!("tcp/127.0.0.1:{}", free_loopback_port().unwrap());
     let mut config = ServerConfig::new("flood", dir.join("flood-repo"), "t");
     config.initial_bundle = Some(bundle_dir);
     config.admin_addr = "127.0.0.1:0".parse().unwrap();
-    config.zenoh = ZenohEndpoints::new(std::slice::from_ref(&endpoint), &[]);
+    config.zenoh = ZenohEndpoints::new(&[ANY_LOOPBACK_PORT.to_owned()], &[]);
     let server = PolicyServer::start(config).await.unwrap();
+    let endpoint = server.zenoh_listening().remove(0);
     let open = || {
         zenoh::open(
             zenoh_config(&ZenohEndpoints::new(&[], std::slice::from_ref(&endpoint))).unwrap(),
@@ -353,7 +359,21 @@ async fn flood_figures(dir: &std::path::Path) {
         })
         .await
         .unwrap();
-    tokio::time::sleep(Duration::from_millis(500)).await;
+    // The server hears the calm robot and its answers come back before anything is timed.
+    let mut probe = 1_000_000u64;
+    loop {
+        let mut msg = observation(probe);
+        msg.robot = "calm".into();
+        calm.put("hcswarm/flood/robot/calm/obs", msg.to_bytes())
+            .await
+            .unwrap();
+        probe += 1;
+        if let Ok(Some(_)) = tokio::time::timeout(Duration::from_millis(100), actions.recv()).await
+        {
+            break;
+        }
+    }
+    while actions.try_recv().is_ok() {}
     let n = (samples() / 2).max(100) as u64;
     let mut phase = async |first: u64| {
         let (mut times, mut missed) = (Vec::new(), 0);
@@ -399,7 +419,11 @@ async fn flood_figures(dir: &std::path::Path) {
             }
         }
     });
-    tokio::time::sleep(Duration::from_millis(200)).await;
+    // The flood is under way before the calm robot's phase starts.
+    let heard = server.metrics().observations.get();
+    while server.metrics().observations.get() < heard + 500 {
+        tokio::time::sleep(Duration::from_millis(2)).await;
+    }
     let (flooded, flooded_missed) = phase(n).await;
     flooding.abort();
     let _ = flooder.close().await;

@@ -2,7 +2,6 @@
 //! metrics and the OpenAPI document. Mutating calls need the bearer token; admin
 //! operations are serialised and a concurrent one gets 409.
 
-use crate::engine::Engine;
 use crate::repository::{BundleId, Repository, RepositoryError, RepositoryState};
 use crate::service::{ActiveBundle, ServiceShared};
 use axum::extract::{DefaultBodyLimit, Multipart, Path, Query, State};
@@ -11,6 +10,7 @@ use axum::response::{IntoResponse, Response};
 use axum::routing::{get, post};
 use axum::{Json, Router};
 use hcswarm_bundle::{BundleFiles, read_bundle};
+use hcswarm_inference::Engine;
 use serde::{Deserialize, Serialize};
 use serde_json::json;
 use std::sync::Arc;

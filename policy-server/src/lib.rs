@@ -3,20 +3,20 @@
 //!
 //! - [`PolicyServer::start`] opens the repository, activates the start-up bundle, joins
 //!   Zenoh, starts the inference worker and serves the admin API.
-//! - [`Engine`]: a loaded bundle (tract), checked against the bundle contract.
+//! - [`Engine`] (`hcswarm_inference`'s): a loaded bundle (tract), checked against the
+//!   bundle contract.
 //! - [`Repository`]: bundles on disk, crash-safe.
 //! - [`admin::router`]: the axum router, testable without a socket.
 
 pub mod admin;
-mod engine;
+pub mod client;
 mod failover;
 mod metrics;
 mod repository;
 mod service;
 
-pub use engine::{BatchInput, BatchOutput, Engine, EngineError};
 pub use hcswarm_core::ObservationHistory;
-pub use hcswarm_transport::{ZenohEndpoints, free_loopback_port, zenoh_config};
+pub use hcswarm_transport::{ZenohEndpoints, zenoh_config};
 pub use metrics::{DropReason, Hop, Metrics};
 pub use repository::{BundleId, IndexEntry, Repository, RepositoryError, RepositoryState};
 pub use service::{ActiveBundle, MAX_BATCH, MAX_ROBOTS, SLOT_DEPTH, ServiceShared, agent_index};
@@ -144,6 +144,9 @@ impl PolicyServer {
         let session = zenoh::open(zconfig)
             .await
             .map_err(|e| StartError::Zenoh(e.to_string()))?;
+        for endpoint in hcswarm_transport::loopback::bound_endpoints(&session) {
+            tracing::info!("zenoh listening on {endpoint}");
+        }
         let inbox = Arc::new(service::Inbox::default());
         let key_exprs: Vec<String> = match &config.robots {
             Some(robots) => robots
@@ -280,6 +283,12 @@ impl PolicyServer {
     }
 
     /// Whether this server answers now (always without failover).
+    /// The Zenoh endpoints the server listens on, with the ports it was given (a server
+    /// listening on `tcp/127.0.0.1:0` is reached at the first).
+    pub fn zenoh_listening(&self) -> Vec<String> {
+        hcswarm_transport::loopback::bound_endpoints(&self.session)
+    }
+
     pub fn serving(&self) -> bool {
         self.shared
             .serving

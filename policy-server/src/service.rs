@@ -9,7 +9,6 @@
 //! The worker takes the active bundle once per batch, so a swap never splits a batch and
 //! queued observations survive it.
 
-use crate::engine::{BatchInput, Engine};
 use crate::metrics::{DropReason, Hop, Metrics};
 use arc_swap::ArcSwapOption;
 use hcswarm_core::ObservationHistory;
@@ -17,14 +16,14 @@ use hcswarm_core::{
     ActionMsg, OBSERVATION_LAYOUT_VERSION, ObservationMsg, RobotTopic, SwarmKeys, WIRE_VERSION,
     WireError, WireMessage,
 };
+use hcswarm_inference::{BatchInput, BatchOutput, Engine};
 use std::collections::{HashMap, VecDeque};
 use std::sync::atomic::Ordering;
 use std::sync::{Arc, Condvar, Mutex, PoisonError};
 use std::time::Instant;
 use zenoh::Wait;
 
-/// Most observations answered by one batched inference.
-pub const MAX_BATCH: usize = 256;
+pub use hcswarm_inference::MAX_BATCH;
 
 /// Observations a robot's slot holds before its oldest is dropped. All of them enter the
 /// robot's history, in order (the consensus sees every tick, as in training); only the
@@ -304,12 +303,37 @@ impl Worker {
             }
             return;
         };
-        let m = active.engine.manifest();
-        let (d, h) = (m.observation.size, m.history);
-        let actors = active.engine.actor_count();
         self.batches += 1;
-        // Every usable observation enters its robot's history in order; the newest of each
-        // slot is answered.
+        let batch = self.newest_of_each(slots, active.engine.manifest());
+        if let Some(last) = batch.last() {
+            *self
+                .shared
+                .last_observation
+                .lock()
+                .unwrap_or_else(PoisonError::into_inner) = Some(last.msg.obs.clone());
+        }
+        for (actor, group) in self
+            .by_actor(&batch, active.engine.actor_count())
+            .into_iter()
+            .enumerate()
+        {
+            if group.is_empty() {
+                continue;
+            }
+            if let Some((out, inferred)) = self.infer_group(&active, actor, &group, dequeued) {
+                self.publish_answers(&active, &group, &out, inferred);
+            }
+        }
+    }
+
+    /// Every usable observation of the slots enters its robot's history in order; the
+    /// newest of each slot is answered.
+    fn newest_of_each(
+        &mut self,
+        slots: &mut [VecDeque<Incoming>],
+        m: &hcswarm_bundle::Manifest,
+    ) -> Vec<Incoming> {
+        let (d, h) = (m.observation.size, m.history);
         let mut batch: Vec<Incoming> = Vec::with_capacity(slots.len());
         for slot in slots.iter_mut() {
             let mut newest = None;
@@ -347,16 +371,14 @@ impl Worker {
             }
             batch.extend(newest);
         }
-        if let Some(last) = batch.last() {
-            *self
-                .shared
-                .last_observation
-                .lock()
-                .unwrap_or_else(PoisonError::into_inner) = Some(last.msg.obs.clone());
-        }
-        // Group by actor (one group unless the bundle has one actor per agent index).
+        batch
+    }
+
+    /// The batch grouped by actor: one group, unless the bundle has one actor per agent
+    /// index (a robot without an index among them is dropped, and warned of once).
+    fn by_actor<'b>(&mut self, batch: &'b [Incoming], actors: usize) -> Vec<Vec<&'b Incoming>> {
         let mut groups: Vec<Vec<&Incoming>> = vec![Vec::new(); actors];
-        for inc in &batch {
+        for inc in batch {
             let robot = self
                 .histories
                 .get_mut(&inc.key_robot)
@@ -381,89 +403,102 @@ impl Worker {
                 }
             }
         }
-        for (actor, group) in groups.into_iter().enumerate() {
-            if group.is_empty() {
+        groups
+    }
+
+    /// One actor's inference over its group, timed; `None` (counted) when it failed.
+    fn infer_group(
+        &mut self,
+        active: &ActiveBundle,
+        actor: usize,
+        group: &[&Incoming],
+        dequeued: Instant,
+    ) -> Option<(BatchOutput, Instant)> {
+        let h = active.engine.manifest().history;
+        let d = active.engine.manifest().observation.size;
+        self.obs.clear();
+        self.history.clear();
+        for inc in group {
+            self.obs.extend_from_slice(&inc.msg.obs);
+            self.histories[&inc.key_robot]
+                .history
+                .extend_into(&mut self.history);
+        }
+        debug_assert_eq!(self.history.len(), group.len() * h * d);
+        let started = Instant::now();
+        let prepared = started.saturating_duration_since(dequeued).as_secs_f64();
+        for _ in group {
+            self.shared.metrics.hop(Hop::Prepare, prepared);
+        }
+        let infer = if self.shared.reproducible {
+            Engine::infer_each
+        } else {
+            Engine::infer
+        };
+        let result = infer(
+            &active.engine,
+            actor,
+            &BatchInput {
+                obs: &self.obs,
+                history: &self.history,
+                batch: group.len(),
+            },
+        );
+        let inferred = Instant::now();
+        let metrics = &self.shared.metrics;
+        let inference = inferred.saturating_duration_since(started).as_secs_f64();
+        metrics.inference_seconds.observe(inference);
+        for _ in group {
+            metrics.hop(Hop::Inference, inference);
+        }
+        metrics.batch_size.observe(group.len() as f64);
+        let failed = |why: String| {
+            tracing::error!("{why}");
+            for _ in group {
+                metrics.drop_observation(DropReason::InferenceError);
+            }
+            None
+        };
+        match result {
+            Ok(out) if out.actions.len() == group.len() => Some((out, inferred)),
+            Ok(out) => failed(format!(
+                "the bundle answered {} rows for {} robots",
+                out.actions.len(),
+                group.len()
+            )),
+            Err(e) => failed(format!("inference failed for {} robots: {e}", group.len())),
+        }
+    }
+
+    /// Each robot of the group gets its action, unless it is not finite.
+    fn publish_answers(
+        &mut self,
+        active: &ActiveBundle,
+        group: &[&Incoming],
+        out: &BatchOutput,
+        inferred: Instant,
+    ) {
+        let stamp_ns = now_ns();
+        for (i, inc) in group.iter().enumerate() {
+            if !out.actions[i].iter().all(|v| v.is_finite()) {
+                // Never an action the robot would have to repair: no answer, it stops.
+                self.shared.metrics.drop_observation(DropReason::NonFinite);
                 continue;
             }
-            self.obs.clear();
-            self.history.clear();
-            for inc in &group {
-                self.obs.extend_from_slice(&inc.msg.obs);
-                self.histories[&inc.key_robot]
-                    .history
-                    .extend_into(&mut self.history);
-            }
-            debug_assert_eq!(self.history.len(), group.len() * h * d);
-            let started = Instant::now();
-            let prepared = started.saturating_duration_since(dequeued).as_secs_f64();
-            for _ in &group {
-                self.shared.metrics.hop(Hop::Prepare, prepared);
-            }
-            let infer = if self.shared.reproducible {
-                Engine::infer_each
-            } else {
-                Engine::infer
+            let msg = ActionMsg {
+                wire: WIRE_VERSION,
+                robot: inc.key_robot.clone(),
+                episode: inc.msg.episode,
+                seq: inc.msg.seq,
+                stamp_ns,
+                bundle: active.name.clone(),
+                bundle_version: active.version.clone(),
+                action: out.actions[i],
+                classes: out.classes.get(i).cloned().unwrap_or_default(),
             };
-            let result = infer(
-                &active.engine,
-                actor,
-                &BatchInput {
-                    obs: &self.obs,
-                    history: &self.history,
-                    batch: group.len(),
-                },
-            );
-            let inferred = Instant::now();
-            let metrics = &self.shared.metrics;
-            let inference = inferred.saturating_duration_since(started).as_secs_f64();
-            metrics.inference_seconds.observe(inference);
-            for _ in &group {
-                metrics.hop(Hop::Inference, inference);
-            }
-            metrics.batch_size.observe(group.len() as f64);
-            let out = match result {
-                Ok(out) if out.actions.len() == group.len() => out,
-                Ok(out) => {
-                    tracing::error!(
-                        "the bundle answered {} rows for {} robots",
-                        out.actions.len(),
-                        group.len()
-                    );
-                    for _ in &group {
-                        metrics.drop_observation(DropReason::InferenceError);
-                    }
-                    continue;
-                }
-                Err(e) => {
-                    tracing::error!("inference failed for {} robots: {e}", group.len());
-                    for _ in &group {
-                        metrics.drop_observation(DropReason::InferenceError);
-                    }
-                    continue;
-                }
-            };
-            let stamp_ns = now_ns();
-            for (i, inc) in group.iter().enumerate() {
-                if !out.actions[i].iter().all(|v| v.is_finite()) {
-                    // Never an action the robot would have to repair: no answer, it stops.
-                    self.shared.metrics.drop_observation(DropReason::NonFinite);
-                    continue;
-                }
-                let msg = ActionMsg {
-                    wire: WIRE_VERSION,
-                    robot: inc.key_robot.clone(),
-                    episode: inc.msg.episode,
-                    seq: inc.msg.seq,
-                    stamp_ns,
-                    bundle: active.name.clone(),
-                    bundle_version: active.version.clone(),
-                    action: out.actions[i],
-                    classes: out.classes.get(i).cloned().unwrap_or_default(),
-                };
-                self.publish(&inc.key_robot, msg.to_bytes());
-                let published = inferred.elapsed().as_secs_f64();
-                self.shared.metrics.hop(Hop::Publish, published);
-            }
+            self.publish(&inc.key_robot, msg.to_bytes());
+            let published = inferred.elapsed().as_secs_f64();
+            self.shared.metrics.hop(Hop::Publish, published);
         }
     }
 

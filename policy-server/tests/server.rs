@@ -8,10 +8,9 @@ use hcswarm_core::{
     ActionMsg, OBSERVATION_LAYOUT_VERSION, ObservationMsg, Task, WIRE_VERSION, WireMessage,
     observation_size,
 };
-use hcswarm_policy_server::{
-    BatchInput, DropReason, Engine, PolicyServer, ServerConfig, ZenohEndpoints, free_loopback_port,
-    zenoh_config,
-};
+use hcswarm_inference::{BatchInput, Engine};
+use hcswarm_policy_server::{DropReason, PolicyServer, ServerConfig, ZenohEndpoints, zenoh_config};
+use hcswarm_transport::loopback::ANY_LOOPBACK_PORT;
 use std::collections::{BTreeMap, HashMap};
 use std::path::{Path, PathBuf};
 use std::time::Duration;
@@ -50,24 +49,17 @@ async fn start_serving(
     max_upload: usize,
     robots: Option<Vec<String>>,
 ) -> Harness {
-    let port = free_loopback_port().unwrap();
-    let endpoint = format!("tcp/127.0.0.1:{port}");
     let mut config = ServerConfig::new(SWARM, repository.to_owned(), TOKEN);
     config.initial_bundle = initial;
     config.admin_addr = "127.0.0.1:0".parse().unwrap();
     config.max_upload_bytes = max_upload;
     config.robots = robots;
-    config.zenoh = ZenohEndpoints {
-        listen: vec![endpoint.clone()],
-        connect: vec![],
-        low_latency: false,
-        mode: Default::default(),
-        security: Default::default(),
-    };
+    config.zenoh = ZenohEndpoints::new(&[ANY_LOOPBACK_PORT.to_owned()], &[]);
     let server = timeout(STEP, PolicyServer::start(config))
         .await
         .unwrap()
         .unwrap();
+    let endpoint = server.zenoh_listening().remove(0);
     let client_config = zenoh_config(&ZenohEndpoints {
         listen: vec![],
         connect: vec![endpoint.clone()],
@@ -149,9 +141,29 @@ impl Harness {
             seq += 1;
             tokio::time::sleep(Duration::from_millis(50)).await;
         }
-        // Let stray probe answers arrive, then forget them.
-        tokio::time::sleep(Duration::from_millis(200)).await;
-        while self.actions.try_recv().is_ok() {}
+        // Forget the probes' answers: every probe the server heard is settled (answered, or
+        // dropped for a reason it counts, e.g. no bundle yet) and every answer received.
+        let deadline = tokio::time::Instant::now() + STEP;
+        let mut drained = 0;
+        loop {
+            let m = self.server().metrics();
+            let (heard, answered) = (m.observations.get(), m.actions.get());
+            let dropped: u64 = DropReason::ALL
+                .iter()
+                .filter(|r| !matches!(r, DropReason::Malformed | DropReason::WireVersion))
+                .map(|&r| m.dropped(r))
+                .sum();
+            if answered + dropped >= heard && drained >= answered {
+                break;
+            }
+            assert!(
+                tokio::time::Instant::now() < deadline,
+                "the probes' answers never came: {drained} of {answered}"
+            );
+            if let Ok(Some(_)) = timeout(Duration::from_millis(20), self.actions.recv()).await {
+                drained += 1;
+            }
+        }
     }
 
     async fn collect(&mut self, count: usize) -> Vec<ActionMsg> {
@@ -315,6 +327,7 @@ async fn answers_every_observation_exactly_once_with_the_bundles_action() {
             a.seq
         );
     }
+    // The quiet window under test: a duplicate answer would arrive within it.
     tokio::time::sleep(Duration::from_millis(300)).await;
     assert!(
         h.actions.try_recv().is_err(),
@@ -648,7 +661,20 @@ async fn bad_uploads_are_refused_and_the_active_bundle_keeps_serving() {
         .unwrap();
     let wrong_task = observation("x", 0, 1, Task::Rendezvous);
     h.publish(&wrong_task).await;
-    tokio::time::sleep(Duration::from_millis(400)).await;
+    let deadline = tokio::time::Instant::now() + STEP;
+    loop {
+        let m = h.server().metrics();
+        if m.dropped(DropReason::Malformed) + m.dropped(DropReason::WireVersion) >= 2
+            && m.dropped(DropReason::Mismatch) >= 1
+        {
+            break;
+        }
+        assert!(
+            tokio::time::Instant::now() < deadline,
+            "the drops were not counted"
+        );
+        tokio::time::sleep(Duration::from_millis(5)).await;
+    }
     let m = h.server().metrics();
     assert_eq!(m.dropped(DropReason::Malformed), 1);
     assert_eq!(m.dropped(DropReason::WireVersion), 1);
@@ -844,6 +870,7 @@ async fn serves_only_the_listed_robots_with_their_agent_index() {
     h.publish(&b).await;
     let answers = h.collect(1).await;
     assert_eq!(answers[0].robot, "b", "robot a is not served");
+    // The quiet window under test: an answer to robot a would arrive within it.
     tokio::time::sleep(Duration::from_millis(300)).await;
     assert!(h.actions.try_recv().is_err(), "robot a got an answer");
     // "b" is second in the list: agent index 1, the second actor.
@@ -899,7 +926,15 @@ async fn a_flooding_robot_costs_the_others_no_answer() {
             }
         }
     });
-    tokio::time::sleep(Duration::from_millis(50)).await;
+    // The flood is under way before the calm robot starts.
+    let deadline = tokio::time::Instant::now() + STEP;
+    while h.server().metrics().observations.get() < 100 {
+        assert!(
+            tokio::time::Instant::now() < deadline,
+            "the flood never arrived"
+        );
+        tokio::time::sleep(Duration::from_millis(2)).await;
+    }
     // The calm robot ticks at 50 Hz: every tick is answered.
     for seq in 0..50u64 {
         let msg = observation("calm", 1, seq, Task::Rendezvous);
@@ -944,6 +979,7 @@ async fn agent_indices_come_from_robot_ids_not_arrival_order() {
     h.publish(&zero).await;
     h.publish(&visitor).await;
     let answers = h.collect(2).await;
+    // The quiet window under test: an answer to the visitor would arrive within it.
     tokio::time::sleep(Duration::from_millis(300)).await;
     assert!(h.actions.try_recv().is_err(), "the visitor got an answer");
     let engine = Engine::load(&read_bundle(&bundle_dir).unwrap(), None).unwrap();

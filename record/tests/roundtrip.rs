@@ -5,7 +5,8 @@
 
 use hcswarm_core::{RobotMode, StatusMsg, WIRE_VERSION, WireMessage};
 use hcswarm_record::{MESSAGE_ENCODING, Recorder, replay, summarize};
-use hcswarm_transport::{ZenohEndpoints, free_loopback_port, open_session};
+use hcswarm_transport::loopback::{open_hub, wait_matching};
+use hcswarm_transport::{ZenohEndpoints, open_session};
 use std::time::{Duration, Instant};
 use zenoh::Wait;
 
@@ -27,19 +28,21 @@ fn status(robot: &str, ticks: u64) -> Vec<u8> {
 
 #[test]
 fn a_recording_keeps_every_message_and_replays_it_in_order() {
-    let hub = format!("tcp/127.0.0.1:{}", free_loopback_port().unwrap());
-    let hub_session = open_session(&ZenohEndpoints::new(std::slice::from_ref(&hub), &[])).unwrap();
+    let (hub_session, hub) = open_hub(false).unwrap();
     let peer = ZenohEndpoints::new(&[], std::slice::from_ref(&hub));
     let recorder_session = open_session(&peer).unwrap();
     let dir = tempfile::tempdir().unwrap();
     let path = dir.path().join("run.mcap");
     let recorder = Recorder::start(&recorder_session, "lab", &path).unwrap();
-    let deadline = Instant::now() + Duration::from_secs(10);
-    while recorder_session.info().peers_zid().wait().count() == 0 {
-        assert!(Instant::now() < deadline, "the recorder never connected");
-        std::thread::sleep(Duration::from_millis(20));
-    }
-    std::thread::sleep(Duration::from_millis(300));
+    // The recorder's subscription has reached the hub when a publisher there matches it.
+    let probe = hub_session
+        .declare_publisher("hcswarm/lab/robot/robot-0/status")
+        .wait()
+        .unwrap();
+    assert!(
+        wait_matching(&probe, Duration::from_secs(10)),
+        "the recorder never connected"
+    );
     // 10 robots' statuses, 20 each, and a key of another swarm that must not be recorded.
     let mut sent = Vec::new();
     for tick in 0..20 {
@@ -120,7 +123,20 @@ fn a_recording_keeps_every_message_and_replays_it_in_order() {
         })
         .wait()
         .unwrap();
-    std::thread::sleep(Duration::from_millis(500));
+    // A session's declarations arrive in order: once the hub matches the listener's second
+    // subscription, it has its first.
+    let _ready = listener
+        .declare_subscriber("probe/listener")
+        .wait()
+        .unwrap();
+    let probe = hub_session
+        .declare_publisher("probe/listener")
+        .wait()
+        .unwrap();
+    assert!(
+        wait_matching(&probe, Duration::from_secs(10)),
+        "the listener never connected"
+    );
     assert_eq!(replay(&hub_session, &path, 10.0, None).unwrap(), 200);
     let mut heard = Vec::new();
     while let Ok(m) = rx.recv_timeout(Duration::from_secs(2)) {

@@ -16,7 +16,7 @@ use std::sync::{Arc, Condvar, Mutex};
 use std::time::{Duration, Instant};
 
 /// How one robot's loop ended.
-#[derive(Debug)]
+#[derive(Clone, Debug)]
 pub struct FleetOutcome {
     pub robot: String,
     /// Its report, or why it could not run.
@@ -39,9 +39,10 @@ impl FleetOutcome {
 type Robot = (Runtime, Box<dyn RobotAdapter>);
 
 /// Runs one runtime per config on `session` until `stop` is set, each robot's adapter made
-/// by `adapter` (for example a `SimAdapter` on the same session, express as the config it
-/// is given says: off beyond [`hcswarm_transport::EXPRESS_UP_TO_ROBOTS`] robots); returns
-/// every robot's outcome in the configs' order.
+/// by `adapter` from its runtime, once that has declared its keys (for example a
+/// `SimAdapter` on the runtime's session, express as its config says: off beyond
+/// [`hcswarm_transport::EXPRESS_UP_TO_ROBOTS`] robots); returns every robot's outcome in the
+/// configs' order.
 pub fn run_fleet<F>(
     session: &zenoh::Session,
     configs: Vec<RuntimeConfig>,
@@ -49,7 +50,7 @@ pub fn run_fleet<F>(
     stop: &AtomicBool,
 ) -> Vec<FleetOutcome>
 where
-    F: Fn(&zenoh::Session, &RuntimeConfig) -> Result<Box<dyn RobotAdapter>, String> + Sync,
+    F: Fn(&Runtime) -> Result<Box<dyn RobotAdapter>, String> + Sync,
 {
     let n = configs.len();
     let mut outcomes: Vec<Option<FleetOutcome>> = (0..n).map(|_| None).collect();
@@ -66,7 +67,7 @@ where
         let started = catch_unwind(AssertUnwindSafe(|| -> Result<Robot, String> {
             let runtime =
                 Runtime::on_session(session.clone(), config).map_err(|e| e.to_string())?;
-            let adapter = adapter(session, runtime.config())?;
+            let adapter = adapter(&runtime)?;
             Ok((runtime, adapter))
         }))
         .unwrap_or_else(|_| Err("its start panicked".to_owned()));

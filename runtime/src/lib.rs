@@ -13,7 +13,7 @@
 //! ```no_run
 //! use hcswarm_adapters::SimAdapter;
 //! use hcswarm_runtime::{Runtime, RuntimeConfig};
-//! use hcswarm_sim::TaskConfig;
+//! use hcswarm_task::TaskConfig;
 //! use hcswarm_transport::ZenohEndpoints;
 //! use std::sync::atomic::AtomicBool;
 //!
@@ -41,7 +41,7 @@ use hcswarm_core::{
     encode_observation, observation_size,
 };
 use hcswarm_safety::{Arena, NeighbourState, SafetyConfig, SafetyFilter, SafetyInput};
-use hcswarm_sim::{TaskConfig, navigation_obstacles, safety_config};
+use hcswarm_task::{TaskConfig, navigation_obstacles, safety_config};
 use hcswarm_transport::{ZenohEndpoints, now_ns, open_session};
 use serde::{Deserialize, Serialize};
 use std::net::SocketAddr;
@@ -121,8 +121,23 @@ fn default_lost_track_limit() -> Duration {
 /// Why the runtime could not start or go on.
 #[derive(Debug, thiserror::Error)]
 pub enum RuntimeError {
+    /// The task cannot make a world.
+    #[error(transparent)]
+    Task(#[from] hcswarm_task::TaskError),
+    /// The safety filter's configuration makes no filter.
+    #[error(transparent)]
+    Safety(#[from] hcswarm_safety::InvalidSafetyConfig),
+    /// The swarm or robot name is no key chunk.
     #[error("invalid runtime configuration: {0}")]
-    Config(String),
+    Name(#[from] hcswarm_core::InvalidChunk),
+    /// The metrics server cannot listen where asked.
+    #[error("serving metrics on {addr}: {source}")]
+    Metrics {
+        addr: SocketAddr,
+        #[source]
+        source: std::io::Error,
+    },
+    /// Zenoh refused the session, a declaration or a publication.
     #[error("zenoh: {0}")]
     Zenoh(String),
     #[error("no policy server listens for {robot}'s observations after {waited:?}")]
@@ -243,17 +258,10 @@ impl Runtime {
         session: zenoh::Session,
         config: RuntimeConfig,
     ) -> Result<Self, RuntimeError> {
-        config.safety.validate().map_err(RuntimeError::Config)?;
-        config
-            .task
-            .validate()
-            .map_err(|e| RuntimeError::Config(e.to_string()))?;
-        let keys =
-            SwarmKeys::new(&config.swarm).map_err(|e| RuntimeError::Config(e.to_string()))?;
-        let key = |topic| {
-            keys.robot(&config.robot, topic)
-                .map_err(|e| RuntimeError::Config(e.to_string()))
-        };
+        config.safety.validate()?;
+        config.task.validate()?;
+        let keys = SwarmKeys::new(&config.swarm)?;
+        let key = |topic| keys.robot(&config.robot, topic).map_err(RuntimeError::from);
         let zenoh = |e: zenoh::Error| RuntimeError::Zenoh(e.to_string());
         // Never wait on a slow peer: a congested observation is dropped and the tick stops
         // the robot by its deadline, as a lost one would.
@@ -309,7 +317,7 @@ impl Runtime {
         let (metrics_addr, metrics_shutdown) = match config.metrics_addr {
             Some(addr) => {
                 let (bound, shutdown) = metrics::serve(metrics.clone(), addr)
-                    .map_err(|e| RuntimeError::Config(format!("serving metrics on {addr}: {e}")))?;
+                    .map_err(|source| RuntimeError::Metrics { addr, source })?;
                 (Some(bound), Some(shutdown))
             }
             None => (None, None),

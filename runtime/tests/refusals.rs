@@ -8,8 +8,9 @@ use hcswarm_core::{
     WIRE_VERSION, WheelSpeeds, WireMessage, pose,
 };
 use hcswarm_runtime::{Runtime, RuntimeConfig};
-use hcswarm_sim::TaskConfig;
-use hcswarm_transport::{ZenohEndpoints, free_loopback_port, now_ns, open_session};
+use hcswarm_task::TaskConfig;
+use hcswarm_transport::loopback::{open_hub, peer_of};
+use hcswarm_transport::now_ns;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Arc, Mutex};
 use std::time::Duration;
@@ -66,13 +67,7 @@ impl RobotAdapter for Robot {
 
 #[test]
 fn nan_actions_and_nan_percepts_are_refused_whole_and_the_robot_stops() {
-    let port = free_loopback_port().unwrap();
-    let hub_endpoint = format!("tcp/127.0.0.1:{port}");
-    let hub = open_session(&ZenohEndpoints::new(
-        std::slice::from_ref(&hub_endpoint),
-        &[],
-    ))
-    .unwrap();
+    let (hub, hub_endpoint) = open_hub(false).unwrap();
     let keys = SwarmKeys::new(SWARM).unwrap();
     // The hostile "policy server": an action with one NaN component for every observation.
     let action_key = keys.robot("robot-0", RobotTopic::Action).unwrap();
@@ -99,10 +94,7 @@ fn nan_actions_and_nan_percepts_are_refused_whole_and_the_robot_stops() {
         .wait()
         .unwrap();
 
-    let zenoh = ZenohEndpoints::new(
-        &["tcp/127.0.0.1:0".into()],
-        std::slice::from_ref(&hub_endpoint),
-    );
+    let zenoh = peer_of(&hub_endpoint);
     let config = RuntimeConfig::new(
         SWARM,
         "robot-0",

@@ -103,8 +103,15 @@ impl SafetyConfig {
         self.body_radius_m + self.projection_distance_m + 0.5 * self.margin_m
     }
 
-    /// Checks that the numbers make a filter; the message names the field.
-    pub fn validate(&self) -> Result<(), String> {
+    /// Checks that the numbers make a filter; the error names the field and its rule.
+    pub fn validate(&self) -> Result<(), InvalidSafetyConfig> {
+        let invalid = |field: &'static str, rule: &'static str, value: f32| {
+            Err(InvalidSafetyConfig {
+                field,
+                rule,
+                value: value.to_string(),
+            })
+        };
         let positive = [
             ("body_radius_m", self.body_radius_m),
             ("projection_distance_m", self.projection_distance_m),
@@ -115,7 +122,7 @@ impl SafetyConfig {
         ];
         for (name, v) in positive {
             if !(v.is_finite() && v > 0.0) {
-                return Err(format!("{name} must be a positive number, got {v}"));
+                return invalid(name, "a positive number", v);
             }
         }
         let fractions = [
@@ -133,20 +140,32 @@ impl SafetyConfig {
         ];
         for (name, v) in fractions {
             if !(0.0..=1.0).contains(&v) {
-                return Err(format!("{name} must be within [0, 1], got {v}"));
+                return invalid(name, "within [0, 1]", v);
             }
         }
         if !(self.margin_m.is_finite() && self.margin_m >= 0.0) {
-            return Err(format!("margin_m must be >= 0, got {}", self.margin_m));
+            return invalid("margin_m", ">= 0", self.margin_m);
         }
         if !self.sidestep_angle_rad.is_finite() {
-            return Err("sidestep_angle_rad must be finite".into());
+            return invalid("sidestep_angle_rad", "finite", self.sidestep_angle_rad);
         }
-        if self.max_constraints == 0 || self.max_iterations == 0 {
-            return Err("max_constraints and max_iterations must be at least 1".into());
+        if self.max_constraints == 0 {
+            return invalid("max_constraints", "at least 1", 0.0);
+        }
+        if self.max_iterations == 0 {
+            return invalid("max_iterations", "at least 1", 0.0);
         }
         Ok(())
     }
+}
+
+/// A safety configuration that makes no filter: the field, the rule it breaks, its value.
+#[derive(Clone, Debug, PartialEq, Eq, thiserror::Error)]
+#[error("invalid safety configuration: {field} must be {rule}, got {value}")]
+pub struct InvalidSafetyConfig {
+    pub field: &'static str,
+    pub rule: &'static str,
+    pub value: String,
 }
 
 /// Another robot near this one.
@@ -345,9 +364,7 @@ impl SafetyFilter {
 
     /// Fills `self.rows` with the constraints that could bind; refuses unusable input.
     fn build_rows(&mut self, input: &SafetyInput<'_>) -> Result<(), BrakeReason> {
-        let c = &self.config;
         self.rows.clear();
-        let usable_extra = |m: f32| m.is_finite() && m >= 0.0;
         if !input.pose.is_valid()
             || !is_finite(&input.nominal)
             || !usable_extra(input.pose_age_margin_m)
@@ -355,137 +372,18 @@ impl SafetyFilter {
             return Err(BrakeReason::InvalidInput);
         }
         let p = self.projected_point(&input.pose);
-        let centre = input.pose.position();
-        let gamma = c.barrier_gain as f64;
-        let s = c.max_speed as f64;
-        let max_escape = c.max_escape_fraction as f64;
-        // grad . u >= -rhs  ->  (grad / |grad|) . z >= -rhs / (|grad| s).
-        let push = |rows: &mut Vec<Row>, id, grad: Vec2, rhs: f64| {
-            let g = ((grad.x as f64).powi(2) + (grad.y as f64).powi(2)).sqrt();
-            let a = [grad.x as f64 / g, grad.y as f64 / g];
-            let beta = rhs / (g * s);
-            if beta < 0.0 {
-                // Violated: demand the escape the robot can deliver.
-                rows.push(Row {
-                    id,
-                    a,
-                    beta: 0.0,
-                    escape: (-beta).min(max_escape),
-                });
-            } else if beta < 1.0 {
-                rows.push(Row {
-                    id,
-                    a,
-                    beta,
-                    escape: 0.0,
-                });
-            }
-            // beta >= 1: satisfied everywhere inside the speed disc, left out.
+        let c = &self.config;
+        let mut rows = Rows {
+            rows: &mut self.rows,
+            max_speed: c.max_speed as f64,
+            max_escape: c.max_escape_fraction as f64,
         };
-
-        for (j, n) in input.neighbours.iter().enumerate() {
-            let id = ConstraintId::Neighbour(j);
-            if !n.pose.is_valid()
-                || n.velocity.is_some_and(|v| !is_finite(&v))
-                || !usable_extra(n.extra_distance_m)
-            {
-                return Err(BrakeReason::InvalidInput);
-            }
-            let extra = n.extra_distance_m as f64;
-            let ds = c.pair_safety_distance() as f64 + extra;
-            let share = if n.cooperative {
-                c.cooperative_share as f64
-            } else {
-                1.0
-            };
-            // The projected points' barrier keeps the bodies apart only while it holds. Inside
-            // the pair distance a barrier on the axle centres keeps the bodies from touching
-            // while they separate; once the projected points have crossed (each lies beyond
-            // the other, as after a push into contact), it alone separates the bodies. The
-            // centre moves with `f (f . u)` (f the heading): this barrier is linear in u too.
-            let dc = centre - n.pose.position();
-            let dc2 = dc.norm_squared() as f64;
-            let q = n.pose.position() + n.pose.forward() * c.projection_distance_m;
-            if dc2 < ds * ds {
-                if dc2 < 1e-12 {
-                    return Err(BrakeReason::Overlap(id));
-                }
-                let f = input.pose.forward();
-                let along = f.dot(&dc);
-                if along.abs() > 1e-6 {
-                    let reach = c.body_safety_distance() as f64 + extra;
-                    let rhs = share * gamma * (dc2 - reach * reach);
-                    push(
-                        &mut self.rows,
-                        ConstraintId::Body(j),
-                        f * (2.0 * along),
-                        rhs,
-                    );
-                }
-                if (p - q).dot(&dc) < 0.0 {
-                    continue;
-                }
-            }
-            let d = p - q;
-            let dist2 = d.norm_squared() as f64;
-            // Coinciding projected points have no gradient: separate the bodies instead.
-            let grad = if dist2 > 1e-12 {
-                d * 2.0
-            } else {
-                dc.normalize() * 1e-6
-            };
-            let mut rhs = share * gamma * (dist2 - ds * ds);
-            if !n.cooperative
-                && let Some(v) = n.velocity
-            {
-                rhs -= grad.dot(&v) as f64;
-            }
-            push(&mut self.rows, id, grad, rhs);
-        }
-
+        neighbour_rows(c, input, p, &mut rows)?;
         let dobj = (c.object_safety_distance() + input.pose_age_margin_m) as f64;
-        for (k, o) in input.obstacles.iter().enumerate() {
-            let id = ConstraintId::Obstacle(k);
-            if !obstacle_finite(o) {
-                return Err(BrakeReason::InvalidInput);
-            }
-            match *o {
-                Obstacle::Circle { centre, radius } => {
-                    let d = p - centre;
-                    let dist2 = d.norm_squared() as f64;
-                    if dist2 < 1e-12 {
-                        return Err(BrakeReason::Overlap(id));
-                    }
-                    let reach = radius as f64 + dobj;
-                    push(&mut self.rows, id, d * 2.0, gamma * (dist2 - reach * reach));
-                }
-                Obstacle::Box { .. } => {
-                    // Linear barrier on the signed distance, defined inside the box too.
-                    let Some(normal) = o.outward_normal(p) else {
-                        return Err(BrakeReason::Overlap(id));
-                    };
-                    let h = o.signed_distance(p) as f64 - dobj;
-                    push(&mut self.rows, id, normal, gamma * h);
-                }
-            }
-        }
-
+        obstacle_rows(c, input.obstacles, p, dobj, &mut rows)?;
         if let Some(arena) = input.arena {
-            if !(is_finite(&arena.min.coords) && is_finite(&arena.max.coords)) {
-                return Err(BrakeReason::InvalidInput);
-            }
-            let walls = [
-                (Wall::East, arena.max.x - p.x, Vec2::new(-1.0, 0.0)),
-                (Wall::West, p.x - arena.min.x, Vec2::new(1.0, 0.0)),
-                (Wall::North, arena.max.y - p.y, Vec2::new(0.0, -1.0)),
-                (Wall::South, p.y - arena.min.y, Vec2::new(0.0, 1.0)),
-            ];
-            for (wall, point_gap, inward) in walls {
-                let h = point_gap as f64 - dobj;
-                push(&mut self.rows, ConstraintId::Wall(wall), inward, gamma * h);
-            }
+            wall_rows(c, &arena, p, dobj, &mut rows)?;
         }
-
         // The most urgent constraints first (violated ones by demanded escape), then cap
         // the QP size.
         if self.rows.len() > c.max_constraints {
@@ -769,6 +667,172 @@ fn hold() -> SafetyOutput {
         status: FilterStatus::Holding,
         ..brake(BrakeReason::BadSolution)
     }
+}
+
+/// An extra distance (a neighbour's, the pose age's) is a finite number of metres, >= 0.
+fn usable_extra(m: f32) -> bool {
+    m.is_finite() && m >= 0.0
+}
+
+/// The QP's rows of one scene, each barrier `grad . u >= -rhs` normalised to
+/// `(grad / |grad|) . z >= -rhs / (|grad| s)` on the speed-scaled velocity `z`.
+struct Rows<'r> {
+    rows: &'r mut Vec<Row>,
+    max_speed: f64,
+    max_escape: f64,
+}
+
+impl Rows<'_> {
+    fn push(&mut self, id: ConstraintId, grad: Vec2, rhs: f64) {
+        let g = ((grad.x as f64).powi(2) + (grad.y as f64).powi(2)).sqrt();
+        let a = [grad.x as f64 / g, grad.y as f64 / g];
+        let beta = rhs / (g * self.max_speed);
+        if beta < 0.0 {
+            // Violated: demand the escape the robot can deliver.
+            self.rows.push(Row {
+                id,
+                a,
+                beta: 0.0,
+                escape: (-beta).min(self.max_escape),
+            });
+        } else if beta < 1.0 {
+            self.rows.push(Row {
+                id,
+                a,
+                beta,
+                escape: 0.0,
+            });
+        }
+        // beta >= 1: satisfied everywhere inside the speed disc, left out.
+    }
+}
+
+/// The pairwise barriers with every neighbour (and, inside the pair distance, the bodies').
+fn neighbour_rows(
+    c: &SafetyConfig,
+    input: &SafetyInput<'_>,
+    p: Point,
+    rows: &mut Rows<'_>,
+) -> Result<(), BrakeReason> {
+    let centre = input.pose.position();
+    let gamma = c.barrier_gain as f64;
+    for (j, n) in input.neighbours.iter().enumerate() {
+        let id = ConstraintId::Neighbour(j);
+        if !n.pose.is_valid()
+            || n.velocity.is_some_and(|v| !is_finite(&v))
+            || !usable_extra(n.extra_distance_m)
+        {
+            return Err(BrakeReason::InvalidInput);
+        }
+        let extra = n.extra_distance_m as f64;
+        let ds = c.pair_safety_distance() as f64 + extra;
+        let share = if n.cooperative {
+            c.cooperative_share as f64
+        } else {
+            1.0
+        };
+        // The projected points' barrier keeps the bodies apart only while it holds. Inside
+        // the pair distance a barrier on the axle centres keeps the bodies from touching
+        // while they separate; once the projected points have crossed (each lies beyond
+        // the other, as after a push into contact), it alone separates the bodies. The
+        // centre moves with `f (f . u)` (f the heading): this barrier is linear in u too.
+        let dc = centre - n.pose.position();
+        let dc2 = dc.norm_squared() as f64;
+        let q = n.pose.position() + n.pose.forward() * c.projection_distance_m;
+        if dc2 < ds * ds {
+            if dc2 < 1e-12 {
+                return Err(BrakeReason::Overlap(id));
+            }
+            let f = input.pose.forward();
+            let along = f.dot(&dc);
+            if along.abs() > 1e-6 {
+                let reach = c.body_safety_distance() as f64 + extra;
+                let rhs = share * gamma * (dc2 - reach * reach);
+                rows.push(ConstraintId::Body(j), f * (2.0 * along), rhs);
+            }
+            if (p - q).dot(&dc) < 0.0 {
+                continue;
+            }
+        }
+        let d = p - q;
+        let dist2 = d.norm_squared() as f64;
+        // Coinciding projected points have no gradient: separate the bodies instead.
+        let grad = if dist2 > 1e-12 {
+            d * 2.0
+        } else {
+            dc.normalize() * 1e-6
+        };
+        let mut rhs = share * gamma * (dist2 - ds * ds);
+        if !n.cooperative
+            && let Some(v) = n.velocity
+        {
+            rhs -= grad.dot(&v) as f64;
+        }
+        rows.push(id, grad, rhs);
+    }
+    Ok(())
+}
+
+/// The barriers of the static obstacles, `dobj` from the projected point `p`.
+fn obstacle_rows(
+    c: &SafetyConfig,
+    obstacles: &[Obstacle],
+    p: Point,
+    dobj: f64,
+    rows: &mut Rows<'_>,
+) -> Result<(), BrakeReason> {
+    let gamma = c.barrier_gain as f64;
+    for (k, o) in obstacles.iter().enumerate() {
+        let id = ConstraintId::Obstacle(k);
+        if !obstacle_finite(o) {
+            return Err(BrakeReason::InvalidInput);
+        }
+        match *o {
+            Obstacle::Circle { centre, radius } => {
+                let d = p - centre;
+                let dist2 = d.norm_squared() as f64;
+                if dist2 < 1e-12 {
+                    return Err(BrakeReason::Overlap(id));
+                }
+                let reach = radius as f64 + dobj;
+                rows.push(id, d * 2.0, gamma * (dist2 - reach * reach));
+            }
+            Obstacle::Box { .. } => {
+                // Linear barrier on the signed distance, defined inside the box too.
+                let Some(normal) = o.outward_normal(p) else {
+                    return Err(BrakeReason::Overlap(id));
+                };
+                let h = o.signed_distance(p) as f64 - dobj;
+                rows.push(id, normal, gamma * h);
+            }
+        }
+    }
+    Ok(())
+}
+
+/// The four walls' barriers, `dobj` from the projected point `p`.
+fn wall_rows(
+    c: &SafetyConfig,
+    arena: &Arena,
+    p: Point,
+    dobj: f64,
+    rows: &mut Rows<'_>,
+) -> Result<(), BrakeReason> {
+    if !(is_finite(&arena.min.coords) && is_finite(&arena.max.coords)) {
+        return Err(BrakeReason::InvalidInput);
+    }
+    let gamma = c.barrier_gain as f64;
+    let walls = [
+        (Wall::East, arena.max.x - p.x, Vec2::new(-1.0, 0.0)),
+        (Wall::West, p.x - arena.min.x, Vec2::new(1.0, 0.0)),
+        (Wall::North, arena.max.y - p.y, Vec2::new(0.0, -1.0)),
+        (Wall::South, p.y - arena.min.y, Vec2::new(0.0, 1.0)),
+    ];
+    for (wall, point_gap, inward) in walls {
+        let h = point_gap as f64 - dobj;
+        rows.push(ConstraintId::Wall(wall), inward, gamma * h);
+    }
+    Ok(())
 }
 
 fn brake(reason: BrakeReason) -> SafetyOutput {

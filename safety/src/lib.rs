@@ -67,7 +67,9 @@
 mod filter;
 mod output;
 
-pub use filter::{Arena, NeighbourState, SafetyConfig, SafetyFilter, SafetyInput};
+pub use filter::{
+    Arena, InvalidSafetyConfig, NeighbourState, SafetyConfig, SafetyFilter, SafetyInput,
+};
 pub use output::{BrakeReason, ConstraintId, FilterStatus, SafetyOutput, Wall};
 
 /// How far a degenerate scene is shifted for its retries (0.1 mm): far below the margin and

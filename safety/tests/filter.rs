@@ -302,12 +302,21 @@ fn invalid_configs_are_refused_with_the_field() {
     let mut c = SafetyConfig::default();
     assert!(c.validate().is_ok());
     c.max_escape_fraction = 1.5;
-    assert!(c.validate().unwrap_err().contains("max_escape_fraction"));
+    let refused = c.validate().unwrap_err();
+    assert_eq!(
+        (refused.field, refused.rule),
+        ("max_escape_fraction", "within [0, 1]")
+    );
+    assert!(
+        refused
+            .to_string()
+            .contains("max_escape_fraction must be within [0, 1], got 1.5")
+    );
     c = SafetyConfig {
         barrier_gain: f32::NAN,
         ..SafetyConfig::default()
     };
-    assert!(c.validate().unwrap_err().contains("barrier_gain"));
+    assert_eq!(c.validate().unwrap_err().field, "barrier_gain");
 }
 
 #[test]

@@ -12,17 +12,18 @@
 //! `hcswarm/<swarm>/mocap/<body>/pose`, the ground truth on `.../sim/state` and finished
 //! episodes on `.../sim/episode`, like the simulator node.
 
-use super::protocol::{
+use crate::NodeError;
+use crate::node::{SimNodeReport, TruthPublisher};
+use hcswarm_adapters::epuck::protocol::{
     COMMAND_ID, COMMAND_SIZE, Command, EMPTY_ID, IMAGE_ID, IMAGE_SIZE, REQUEST_IMAGE,
     REQUEST_SENSORS, SENSORS_ID, SensorPacket,
 };
-use crate::mocap::PREY_BODY;
-use crate::sim_node::{TruthPublisher, default_robot_ids};
-use crate::{AdapterError, SimNodeReport};
+use hcswarm_adapters::mocap::PREY_BODY;
 use hcswarm_core::{
     Point, PoseExt, PoseMsg, SwarmKeys, WIRE_VERSION, WheelSpeeds, WireMessage, pose,
 };
-use hcswarm_sim::{Env, TaskConfig};
+use hcswarm_sim::Env;
+use hcswarm_task::{TaskConfig, default_robot_ids};
 use hcswarm_transport::{ZenohEndpoints, now_ns, open_session};
 use std::io::{ErrorKind, Read, Write};
 use std::net::{Shutdown, SocketAddr, TcpListener, TcpStream};
@@ -163,16 +164,16 @@ pub struct EpuckEmulator {
     addresses: Vec<SocketAddr>,
     shared: Arc<Shared>,
     threads: Vec<JoinHandle<()>>,
-    world: Option<JoinHandle<Result<SimNodeReport, AdapterError>>>,
+    world: Option<JoinHandle<Result<SimNodeReport, NodeError>>>,
 }
 
 impl EpuckEmulator {
     /// Binds every robot's port and starts the world; it ticks once every robot's client
     /// sent a first command.
-    pub fn start(config: EmulatorConfig) -> Result<Self, AdapterError> {
+    pub fn start(config: EmulatorConfig) -> Result<Self, NodeError> {
         let n = config.task.n_agents;
         if config.robots.len() != n || config.listen.len() != n {
-            return Err(AdapterError::Config(format!(
+            return Err(NodeError::Team(format!(
                 "{} robot ids and {} addresses for a team of {n}",
                 config.robots.len(),
                 config.listen.len()
@@ -191,16 +192,16 @@ impl EpuckEmulator {
         let mut addresses = Vec::with_capacity(n);
         let mut threads = Vec::with_capacity(n);
         for (i, addr) in config.listen.iter().enumerate() {
-            let listener = TcpListener::bind(addr)
-                .map_err(|e| AdapterError::Config(format!("binding {addr}: {e}")))?;
-            listener
-                .set_nonblocking(true)
-                .map_err(|e| AdapterError::Config(e.to_string()))?;
-            addresses.push(
-                listener
-                    .local_addr()
-                    .map_err(|e| AdapterError::Config(e.to_string()))?,
-            );
+            let listener = TcpListener::bind(addr).map_err(|source| NodeError::Bind {
+                addr: *addr,
+                source,
+            })?;
+            let bind_error = |source| NodeError::Bind {
+                addr: *addr,
+                source,
+            };
+            listener.set_nonblocking(true).map_err(bind_error)?;
+            addresses.push(listener.local_addr().map_err(bind_error)?);
             let s = shared.clone();
             threads.push(std::thread::spawn(move || accept(i, &listener, &s)));
         }
@@ -278,13 +279,13 @@ impl EpuckEmulator {
     }
 
     /// Waits for the configured episodes (or for [`EpuckEmulator::stop`]) and shuts down.
-    pub fn join(mut self) -> Result<SimNodeReport, AdapterError> {
+    pub fn join(mut self) -> Result<SimNodeReport, NodeError> {
         let report = self
             .world
             .take()
             .expect("joined once")
             .join()
-            .map_err(|_| AdapterError::Config("the emulator's world panicked".into()))?;
+            .map_err(|_| NodeError::Panicked)?;
         self.shutdown();
         report
     }
@@ -431,7 +432,7 @@ fn apply_due(
 fn reply(i: usize, command: &Command, arrived: Instant, shared: &Shared) -> std::io::Result<()> {
     let mut fw = shared.robots[i].lock().expect("firmware lock");
     // `Command::encode` clamps to the firmware's limit; a raw client may not.
-    let limit = f32::from(super::protocol::FIRMWARE_SPEED_LIMIT);
+    let limit = f32::from(hcswarm_adapters::epuck::protocol::FIRMWARE_SPEED_LIMIT);
     fw.wheels = WheelSpeeds {
         left: f32::from(command.left).clamp(-limit, limit),
         right: f32::from(command.right).clamp(-limit, limit),
@@ -458,29 +459,23 @@ fn reply(i: usize, command: &Command, arrived: Instant, shared: &Shared) -> std:
 }
 
 /// The world: real-time ticks, poses out.
-fn run_world(config: &EmulatorConfig, shared: &Shared) -> Result<SimNodeReport, AdapterError> {
-    let zenoh = |e: zenoh::Error| AdapterError::Zenoh(e.to_string());
-    let keys = SwarmKeys::new(&config.swarm).map_err(|e| AdapterError::Config(e.to_string()))?;
+fn run_world(config: &EmulatorConfig, shared: &Shared) -> Result<SimNodeReport, NodeError> {
+    let zenoh = |e: zenoh::Error| NodeError::Zenoh(e.to_string());
+    let keys = SwarmKeys::new(&config.swarm)?;
     let mut pose_keys = Vec::with_capacity(config.robots.len());
     for id in &config.robots {
-        pose_keys.push(
-            keys.mocap_pose(id)
-                .map_err(|e| AdapterError::Config(e.to_string()))?,
-        );
+        pose_keys.push(keys.mocap_pose(id).map_err(NodeError::from)?);
     }
-    let prey_key = keys
-        .mocap_pose(PREY_BODY)
-        .map_err(|e| AdapterError::Config(e.to_string()))?;
+    let prey_key = keys.mocap_pose(PREY_BODY).map_err(NodeError::from)?;
     let truth = TruthPublisher::new(&keys, &config.robots, &config.task, config.seed)?;
     let session = open_session(&config.zenoh).map_err(zenoh)?;
-    let mut env = Env::new(config.task.clone(), config.seed)
-        .map_err(|e| AdapterError::Config(e.to_string()))?;
+    let mut env = Env::new(config.task.clone(), config.seed).map_err(NodeError::from)?;
     let calibration = config.task.calibration;
     let dt = config.task.control_period_s;
     let period = Duration::from_secs_f32(dt);
     let n = config.robots.len();
 
-    let publish_poses = |env: &Env| -> Result<(), AdapterError> {
+    let publish_poses = |env: &Env| -> Result<(), NodeError> {
         let stamp_ns = now_ns();
         let now = Instant::now();
         let hidden = shared.hidden_until.lock().expect("emulator lock").clone();
@@ -531,7 +526,7 @@ fn run_world(config: &EmulatorConfig, shared: &Shared) -> Result<SimNodeReport, 
             break;
         }
         if Instant::now() >= ready_deadline {
-            return Err(AdapterError::LinkLost(format!(
+            return Err(NodeError::NotReady(format!(
                 "not every robot got a command after {:?}",
                 config.ready_timeout
             )));
@@ -598,24 +593,29 @@ fn wall_distance_ahead(h: f32, p: Point, dir: hcswarm_core::Vec2) -> f32 {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::epuck::link::{EpuckLink, LinkConfig};
-    use crate::epuck::protocol::{PacketReader, RobotPacket, SENSORS_SIZE};
+    use hcswarm_adapters::epuck::link::{EpuckLink, LinkConfig};
+    use hcswarm_adapters::epuck::protocol::{PacketReader, RobotPacket, SENSORS_SIZE};
     use hcswarm_core::Task;
-    use hcswarm_transport::free_loopback_port;
+    use hcswarm_transport::loopback::ANY_LOOPBACK_PORT;
+
+    /// The emulator's session, on a loopback port the operating system picks (nothing
+    /// connects to it here). Its robots, from first port 0, listen on ports picked the same
+    /// way, which `addresses()` reads back.
+    fn zenoh() -> ZenohEndpoints {
+        ZenohEndpoints::new(&[ANY_LOOPBACK_PORT.to_owned()], &[])
+    }
 
     fn emulator(n: usize) -> EpuckEmulator {
-        let port = free_loopback_port().unwrap();
-        let zenoh = ZenohEndpoints::new(&[format!("tcp/127.0.0.1:{port}")], &[]);
-        let mut config = EmulatorConfig::new("emu", TaskConfig::new(Task::Rendezvous, n), 0, zenoh);
+        let mut config =
+            EmulatorConfig::new("emu", TaskConfig::new(Task::Rendezvous, n), 0, zenoh());
         config.ready_timeout = Duration::from_secs(30);
         EpuckEmulator::start(config).unwrap()
     }
 
     /// One emulated robot whose firmware does `link_loss` when its client goes away.
     fn one_robot(link_loss: LinkLoss) -> EpuckEmulator {
-        let port = free_loopback_port().unwrap();
-        let zenoh = ZenohEndpoints::new(&[format!("tcp/127.0.0.1:{port}")], &[]);
-        let mut config = EmulatorConfig::new("emu", TaskConfig::new(Task::Rendezvous, 1), 0, zenoh);
+        let mut config =
+            EmulatorConfig::new("emu", TaskConfig::new(Task::Rendezvous, 1), 0, zenoh());
         config.link_loss = link_loss;
         EpuckEmulator::start(config).unwrap()
     }
@@ -641,12 +641,16 @@ mod tests {
         client
             .set_read_timeout(Some(Duration::from_secs(5)))
             .unwrap();
-        // Garbage first, then a sensor request split over two writes.
+        // Garbage first, then a sensor request split over two writes. The garbage and the
+        // request's first part go in one write, which loopback delivers whole: once the
+        // firmware has counted the garbage it has read that part too, and the rest comes in
+        // a read of its own.
         let sensors = Command::drive(300, -300).encode();
-        client.write_all(&[0x00, 0x42, 0x13]).unwrap();
-        client.write_all(&sensors[..7]).unwrap();
+        client
+            .write_all(&[&[0x00, 0x42, 0x13][..], &sensors[..7]].concat())
+            .unwrap();
         client.flush().unwrap();
-        std::thread::sleep(Duration::from_millis(30));
+        wait_for("the garbage read", || emu.bad_bytes() == 3);
         client.write_all(&sensors[7..]).unwrap();
         let reply = read_exactly(&mut client, 1 + SENSORS_SIZE);
         assert_eq!(reply[0], SENSORS_ID);
@@ -714,6 +718,9 @@ mod tests {
                 .unwrap();
             wait_for("the command", || emu.wheels(0).left == 400.0);
             emu.cut_links(Duration::from_secs(5));
+            // The quiet window under test: the robot holds (or drops) its speeds for a while
+            // after its client is gone, through its firmware's reader seeing the close, an
+            // event no test can wait for.
             std::thread::sleep(Duration::from_millis(50));
             assert_eq!(emu.wheels(0).left == 400.0, keeps, "{link_loss:?}");
             drop(client);
@@ -774,8 +781,9 @@ mod tests {
 
     #[test]
     fn a_link_to_nowhere_says_why_and_backs_off() {
-        let port = free_loopback_port().unwrap();
-        let link = EpuckLink::start(LinkConfig::new(&format!("127.0.0.1:{port}")));
+        // Port 0: nothing can listen there (binding it picks another port), so every
+        // connection fails, on a port no other test or process can take.
+        let link = EpuckLink::start(LinkConfig::new("127.0.0.1:0"));
         wait_for("a connection failure", || {
             link.down().is_some_and(|r| r.contains("connecting"))
         });

@@ -17,12 +17,13 @@
 //! Before the first tick the node waits until every robot's percept key has a subscriber
 //! (its runtime is listening), so no percept is sent into the void.
 
-use crate::AdapterError;
+use crate::NodeError;
 use hcswarm_core::{
     EpisodeMsg, PerceptMsg, RobotTopic, SCENE_PERIOD_TICKS, SceneMsg, SimStateMsg, SwarmKeys,
     WIRE_VERSION, WheelCommandMsg, WheelSpeeds, WireMessage,
 };
-use hcswarm_sim::{Env, StepOutcome, TaskConfig};
+use hcswarm_sim::{Env, StepOutcome};
+use hcswarm_task::{Scene, TaskConfig, default_robot_ids};
 use hcswarm_transport::{ZenohEndpoints, now_ns, open_session};
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
@@ -75,11 +76,6 @@ impl SimNodeConfig {
     }
 }
 
-/// `robot-0` .. `robot-{n-1}`.
-pub fn default_robot_ids(n: usize) -> Vec<String> {
-    (0..n).map(|i| format!("robot-{i}")).collect()
-}
-
 /// What a node run did.
 #[derive(Clone, Debug, Default, PartialEq)]
 pub struct SimNodeReport {
@@ -97,20 +93,21 @@ pub struct SimNode;
 impl SimNode {
     /// Runs episodes until `config.episodes` are done or `stop` is set. Blocking: run it on
     /// a thread of its own.
-    pub fn run(config: SimNodeConfig, stop: &AtomicBool) -> Result<SimNodeReport, AdapterError> {
+    pub fn run(config: SimNodeConfig, stop: &AtomicBool) -> Result<SimNodeReport, NodeError> {
         let n = config.task.n_agents;
         if config.robots.len() != n {
-            return Err(AdapterError::Config(format!(
+            return Err(NodeError::Team(format!(
                 "{} robot ids for a team of {n}",
                 config.robots.len()
             )));
         }
-        let keys =
-            SwarmKeys::new(&config.swarm).map_err(|e| AdapterError::Config(e.to_string()))?;
-        let zenoh = |e: zenoh::Error| AdapterError::Zenoh(e.to_string());
+        let keys = SwarmKeys::new(&config.swarm)?;
+        let zenoh = |e: zenoh::Error| NodeError::Zenoh(e.to_string());
         let session = open_session(&config.zenoh).map_err(zenoh)?;
-        let mut env = Env::new(config.task.clone(), config.seed)
-            .map_err(|e| AdapterError::Config(e.to_string()))?;
+        for endpoint in hcswarm_transport::loopback::bound_endpoints(&session) {
+            tracing::info!("zenoh listening on {endpoint}");
+        }
+        let mut env = Env::new(config.task.clone(), config.seed).map_err(NodeError::from)?;
 
         let dropped = Arc::new(AtomicU64::new(0));
         let (tx, rx) = mpsc::channel::<WheelCommandMsg>();
@@ -123,7 +120,7 @@ impl SimNode {
             .map(|id| {
                 let key = keys
                     .robot(id, RobotTopic::Wheels)
-                    .map_err(|e| AdapterError::Config(e.to_string()))?;
+                    .map_err(NodeError::from)?;
                 session.declare_keyexpr(key).wait().map_err(zenoh)
             })
             .collect::<Result<_, _>>()?;
@@ -145,7 +142,7 @@ impl SimNode {
         for id in &config.robots {
             let key = keys
                 .robot(id, RobotTopic::Percept)
-                .map_err(|e| AdapterError::Config(e.to_string()))?;
+                .map_err(NodeError::from)?;
             percepts.push(
                 session
                     .declare_publisher(key)
@@ -178,7 +175,7 @@ impl SimNode {
                 break;
             }
             if Instant::now() >= ready_deadline {
-                return Err(AdapterError::LinkLost(format!(
+                return Err(NodeError::NotReady(format!(
                     "no runtime listens for robots {missing:?} after {:?}",
                     config.ready_timeout
                 )));
@@ -238,7 +235,7 @@ impl SimNode {
                     },
                     Err(mpsc::RecvTimeoutError::Timeout) => break,
                     Err(mpsc::RecvTimeoutError::Disconnected) => {
-                        return Err(AdapterError::LinkLost("zenoh session closed".into()));
+                        return Err(NodeError::Zenoh("the session closed".into()));
                     }
                 }
             }
@@ -281,8 +278,8 @@ pub(crate) struct TruthPublisher {
     episode_key: String,
     scene_key: String,
     robots: Vec<String>,
-    seed: u64,
-    config_json: String,
+    /// The scene of every episode; each gets its episode, stamp and target.
+    scene: SceneMsg,
 }
 
 impl TruthPublisher {
@@ -291,38 +288,27 @@ impl TruthPublisher {
         robots: &[String],
         config: &TaskConfig,
         seed: u64,
-    ) -> Result<Self, AdapterError> {
-        let key = |name| {
-            keys.sim(name)
-                .map_err(|e| AdapterError::Config(e.to_string()))
-        };
+    ) -> Result<Self, NodeError> {
+        let key = |name| keys.sim(name).map_err(NodeError::from);
         Ok(Self {
             state_key: key("state")?,
             episode_key: key("episode")?,
             scene_key: key("scene")?,
             robots: robots.to_vec(),
-            seed,
-            config_json: serde_json::to_string(config)
-                .map_err(|e| AdapterError::Config(format!("the task configuration: {e}")))?,
+            scene: SceneMsg {
+                seed,
+                ..Scene::for_task(config, None).message(config, robots.to_vec())
+            },
         })
     }
 
     /// The static part of `env`'s world in episode `episode`.
     fn scene(&self, env: &Env, episode: u64) -> SceneMsg {
-        let config = env.config();
         SceneMsg {
-            wire: WIRE_VERSION,
             episode,
             stamp_ns: now_ns(),
-            task: config.task,
-            half_extent: config.arena_half_extent_m,
-            obstacles: env.world().obstacles.clone(),
             target: env.target(),
-            sensing_radius: config.sensing_radius_m,
-            robot_radius: config.calibration.body_radius_m,
-            robots: self.robots.clone(),
-            seed: self.seed,
-            config_json: self.config_json.clone(),
+            ..self.scene.clone()
         }
     }
 
@@ -336,8 +322,8 @@ impl TruthPublisher {
         episode: u64,
         late_robots: Vec<String>,
         late_ticks: u32,
-    ) -> Result<Option<EpisodeMsg>, AdapterError> {
-        let zenoh = |e: zenoh::Error| AdapterError::Zenoh(e.to_string());
+    ) -> Result<Option<EpisodeMsg>, NodeError> {
+        let zenoh = |e: zenoh::Error| NodeError::Zenoh(e.to_string());
         if outcome.episode_step % SCENE_PERIOD_TICKS == 1 {
             session
                 .put(&self.scene_key, self.scene(env, episode).to_bytes())

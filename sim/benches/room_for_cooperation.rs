@@ -1,7 +1,7 @@
 //! Room for cooperation: for each task and N = 3, 5, 10, the best scripted policy that
 //! sees only its own observation ([`LocalPolicy`]) against a scripted oracle that sees the
 //! whole state ([`OraclePolicy`]), both through each robot's safety filter, on the same
-//! seeded starts. docs/tasks.md quotes its table.
+//! seeded starts. docs/results/REPORT.md, "Simulator", quotes its table.
 //!
 //! Run with: `cargo bench -p hcswarm-sim --bench room_for_cooperation`
 //! (`HCSWARM_BENCH_EPISODES`, default 100; `HCSWARM_BENCH_TASK` for one task;

@@ -1,10 +1,10 @@
 //! The batched environment for training: B environments of N robots in flat arrays.
 
-use crate::config::TaskConfig;
 use crate::env::{Env, StepOutcome};
 use crate::safe::{FilterCounts, TeamFilter};
 use hcswarm_core::{Percept, observation_size};
 use hcswarm_safety::SafetyConfig;
+use hcswarm_task::TaskConfig;
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 

@@ -7,7 +7,9 @@
 //! - [`LocalPolicy`], [`OraclePolicy`], [`RandomPolicy`], [`run_episode`]: the baselines
 //!   that measure each task's room for cooperation, and the episode loop.
 //! - [`SafeTeam`], [`TeamFilter`]: any policy through one safety filter per robot, as on the floor.
-//! - [`Scene`]: the percept a robot assembles from tracked poses, as on the floor.
+//! - [`evaluate`]: seeded episodes of a team policy, with or without the filters ([`EvalReport`]).
+//! - The task contract ([`TaskConfig`], the layout, [`Scene`], [`safety_config`]) is
+//!   `hcswarm_task`'s, re-exported here.
 //! - [`Recording`]: SVG, PNG and GIF pictures of an episode.
 //!
 //! ```
@@ -22,35 +24,39 @@
 //! ```
 
 pub mod batch;
-pub mod config;
 pub mod env;
+pub mod eval;
 pub mod grid;
 pub mod policy;
 pub mod render;
+pub mod rewards;
 pub mod safe;
-pub mod scene;
 pub mod stats;
 pub mod world;
 
 pub use batch::{BatchedEnv, EpisodeInfo, env_seed};
-pub use config::{DENSITY_TEAM, MAX_AGENTS, TaskConfig, rewards};
-pub use env::{
-    Env, Gap, Prey, StepOutcome, navigation_gaps, navigation_obstacles, navigation_tile_half_width,
-    navigation_tiles,
+pub use env::{Env, Prey, StepOutcome};
+pub use eval::{EvalReport, evaluate, evaluate_recorded};
+// The task contract the simulator is built on, under the simulator's name too.
+pub use hcswarm_task::{
+    DENSITY_TEAM, Gap, MAX_AGENTS, Obstacle, Scene, TaskConfig, TaskError, Tracked,
+    navigation_gaps, navigation_obstacles, navigation_tile_half_width, navigation_tiles,
+    nearest_wall_point, safety_config,
 };
-pub use hcswarm_core::Obstacle;
 pub use policy::{LocalPolicy, OraclePolicy, PolicyInput, RandomPolicy, TeamPolicy, run_episode};
 pub use render::{Frame, Recording};
-pub use safe::{FilterCounts, SafeTeam, TeamFilter, safety_config};
-pub use scene::{Scene, Tracked};
+pub use safe::{FilterCounts, SafeTeam, TeamFilter};
 pub use stats::EpisodeStats;
-pub use world::{Contacts, RobotBody, World, nearest_wall_point};
+pub use world::{Contacts, RobotBody, World};
 
 /// Errors of the simulator's public API.
 #[derive(Debug, thiserror::Error)]
 pub enum SimError {
     /// A task parameter is out of range.
-    #[error("invalid task configuration: {0}")]
+    #[error(transparent)]
+    Task(#[from] TaskError),
+    /// A simulator parameter (not the task's) is out of range.
+    #[error("invalid simulator configuration: {0}")]
     Config(String),
     /// The action array does not have `B * N * 2` entries.
     #[error("actions must hold B * N * 2 = {expected} values, got {got}")]

@@ -7,16 +7,17 @@
 //! - [`OraclePolicy`] sees the whole state and plans for the team: where to meet, which
 //!   gap each robot takes, which side of the prey each predator closes from.
 //!
-//! The gap between the two, measured through the safety filter in docs/tasks.md, is what a
-//! cooperative policy can win.
+//! The gap between the two, measured through the safety filter in docs/results/REPORT.md,
+//! "Simulator", is what a cooperative policy can win.
 
 use crate::batch::EpisodeInfo;
-use crate::env::{Env, navigation_tile_half_width};
+use crate::env::Env;
 use crate::render::Recording;
 use hcswarm_core::{
     ObservationView, Percept, Point, PoseExt, Task, Vec2, decode_observation, observation_size,
     unit_vector,
 };
+use hcswarm_task::navigation_tile_half_width;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 

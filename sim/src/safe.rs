@@ -37,17 +37,6 @@ impl FilterCounts {
     }
 }
 
-/// The filter's defaults for the robots of `task`: their body radius, projection distance
-/// and top speed.
-pub fn safety_config(task: &crate::TaskConfig) -> SafetyConfig {
-    SafetyConfig {
-        body_radius_m: task.calibration.body_radius_m,
-        projection_distance_m: task.projection_distance_m,
-        max_speed: task.calibration.top_speed(),
-        ..SafetyConfig::default()
-    }
-}
-
 /// One safety filter per robot of a team.
 pub struct TeamFilter {
     config: SafetyConfig,

@@ -5,6 +5,7 @@ use crate::grid::{GRID_MIN_ROBOTS, Grid};
 use hcswarm_core::{
     Calibration, Obstacle, Point, Pose2, PoseExt, Twist, UnitComplex, Vec2, WheelSpeeds,
 };
+use hcswarm_task::nearest_wall_point;
 use serde::{Deserialize, Serialize};
 
 /// Smallest cell of the contact grid of a large team.
@@ -233,23 +234,6 @@ impl World {
             }
             robot.pose.translation.vector = p.coords;
         }
-    }
-}
-
-/// The boundary point closest to `p` of the square arena of half-extent `h` centred on the
-/// origin.
-pub fn nearest_wall_point(h: f32, p: Point) -> Point {
-    let gaps = [h - p.x, p.x + h, h - p.y, p.y + h];
-    let (side, _) =
-        gaps.iter().enumerate().fold(
-            (0, f32::INFINITY),
-            |best, (i, &g)| if g < best.1 { (i, g) } else { best },
-        );
-    match side {
-        0 => Point::new(h, p.y),
-        1 => Point::new(-h, p.y),
-        2 => Point::new(p.x, h),
-        _ => Point::new(p.x, -h),
     }
 }
 

@@ -1,7 +1,8 @@
 //! Every task leaves room for cooperation: through each robot's safety filter, a scripted
 //! oracle that sees the whole state needs at least 25 % fewer steps than the best scripted
 //! policy that sees only its own observation, at N = 5; both complete the task; a random
-//! policy does not. (docs/tasks.md has the full table for N = 3, 5, 10 from
+//! policy does not. (docs/results/REPORT.md, "Simulator", has the full table for N = 3, 5, 10
+//! from
 //! `cargo bench -p hcswarm-sim --bench room_for_cooperation`.)
 //!
 //! Episodes are seeded, so the figures are the same on every run.

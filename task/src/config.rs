@@ -12,8 +12,8 @@ pub const DENSITY_TEAM: usize = 10;
 pub const MAX_AGENTS: usize = 4096;
 
 /// Every parameter of one task instance. [`TaskConfig::new`] gives the defaults, chosen so a
-/// good policy completes each task in a few hundred control steps (docs/tasks.md has the
-/// measured figures) and the episode limit leaves a weak learner room to finish.
+/// good policy completes each task in a few hundred control steps (docs/results/REPORT.md
+/// has the measured figures) and the episode limit leaves a weak learner room to finish.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct TaskConfig {
@@ -141,8 +141,8 @@ impl TaskConfig {
     }
 
     /// Checks that the numbers make a world.
-    pub fn validate(&self) -> Result<(), crate::SimError> {
-        let bad = |what: &str| Err(crate::SimError::Config(what.to_owned()));
+    pub fn validate(&self) -> Result<(), crate::TaskError> {
+        let bad = |what: &str| Err(crate::TaskError::Invalid(what.to_owned()));
         if self.n_agents == 0 {
             return bad("n_agents must be at least 1");
         }
@@ -209,19 +209,4 @@ impl TaskConfig {
         }
         Ok(())
     }
-}
-
-/// Reward terms, shared by the whole team each control step. Kept stable: bundled models
-/// were trained on them.
-pub mod rewards {
-    /// Every control step costs this much, so faster completion earns more.
-    pub const STEP_COST: f32 = 0.01;
-    /// Penalty for each pair of robots in contact during a control step.
-    pub const ROBOT_COLLISION: f32 = 0.1;
-    /// Penalty for each robot touching a static obstacle during a control step.
-    pub const OBSTACLE_COLLISION: f32 = 0.05;
-    /// Weight of the potential `Phi = -PROGRESS * D / A` of the progress term.
-    pub const PROGRESS: f32 = 5.0;
-    /// Bonus on completing the task.
-    pub const COMPLETION: f32 = 5.0;
 }

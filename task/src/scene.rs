@@ -2,16 +2,15 @@
 //! tracked poses: the path real robots take, where motion capture measures every body and
 //! the walls, obstacles and target come from the task's configuration.
 //!
-//! The rules are the simulator's own ([`crate::Env::percept_into`]): neighbours and the prey
+//! The rules are the simulator's own (`hcswarm_sim::Env::percept_into`; `sim/tests/scene.rs` checks them rule for rule): neighbours and the prey
 //! count within the sensing radius, the wall point is the nearest boundary point, every
 //! obstacle gives its nearest surface point.
 
 use crate::TaskConfig;
-use crate::env::navigation_obstacles;
-use crate::world::nearest_wall_point;
+use crate::layout::{navigation_obstacles, nearest_wall_point};
 use hcswarm_core::{
-    NeighbourPercept, Obstacle, ObstaclePercept, Percept, Pose2, PoseExt, TargetPercept, Task,
-    TrackPercept, velocity::Motion,
+    NeighbourPercept, Obstacle, ObstaclePercept, Percept, Pose2, PoseExt, SceneMsg, TargetPercept,
+    Task, TrackPercept, WIRE_VERSION, velocity::Motion,
 };
 
 /// A body as motion capture tracks it: the latest pose and the motion estimated from the
@@ -46,6 +45,27 @@ impl Scene {
             obstacles,
             target,
             sensing_radius: config.sensing_radius_m,
+        }
+    }
+
+    /// The scene message ([`SceneMsg`], `hcswarm/<swarm>/sim/scene`) of this scene for
+    /// `config`'s team `robots`: episode 0, seed 0 and no stamp, which the simulator node
+    /// fills in for each episode; the view draws the arena from it.
+    pub fn message(&self, config: &TaskConfig, robots: Vec<String>) -> SceneMsg {
+        SceneMsg {
+            wire: WIRE_VERSION,
+            episode: 0,
+            stamp_ns: 0,
+            task: config.task,
+            half_extent: self.half_extent,
+            obstacles: self.obstacles.clone(),
+            target: self.target,
+            sensing_radius: self.sensing_radius,
+            robot_radius: config.calibration.body_radius_m,
+            robots,
+            seed: 0,
+            // A derived serialisation of plain numbers and enums: it cannot fail.
+            config_json: serde_json::to_string(config).unwrap_or_default(),
         }
     }
 
@@ -85,72 +105,5 @@ impl Scene {
             .extend(self.obstacles.iter().map(|o| ObstaclePercept {
                 nearest_point: o.nearest_point(here),
             }));
-    }
-}
-
-#[cfg(test)]
-mod tests {
-    use super::*;
-    use crate::Env;
-    use hcswarm_core::velocity::finite_difference;
-
-    #[test]
-    fn tracked_poses_give_the_simulators_percept() {
-        // Track every body of a running episode from its last two poses: the assembled
-        // percept is the one the simulator hands its robot.
-        for (task, n) in [
-            (Task::Navigation, 5),
-            (Task::PredatorPrey, 4),
-            (Task::Rendezvous, 6),
-        ] {
-            let config = TaskConfig::new(task, n);
-            let mut env = Env::new(config.clone(), 3).unwrap();
-            let dt = config.control_period_s;
-            let mut before: Vec<Pose2> = env.world().robots.iter().map(|r| r.pose).collect();
-            let mut prey_before = env.prey().map(|p| p.position);
-            for step in 0..30 {
-                let actions: Vec<[f32; 2]> = (0..n)
-                    .map(|i| [0.6, ((i + step) % 3) as f32 * 0.4 - 0.4])
-                    .collect();
-                env.step(&actions);
-                let now: Vec<Pose2> = env.world().robots.iter().map(|r| r.pose).collect();
-                let tracked: Vec<Tracked> = now
-                    .iter()
-                    .zip(&before)
-                    .map(|(p, b)| Tracked {
-                        pose: *p,
-                        motion: finite_difference(b, p, dt),
-                    })
-                    .collect();
-                let prey = env.prey().map(|p| Tracked {
-                    pose: hcswarm_core::pose(p.position.x, p.position.y, 0.0),
-                    motion: Motion {
-                        velocity: (p.position - prey_before.unwrap()) / dt,
-                        ..Motion::default()
-                    },
-                });
-                let scene = Scene::for_task(&config, env.target());
-                for i in 0..n {
-                    let others: Vec<Tracked> =
-                        (0..n).filter(|&j| j != i).map(|j| tracked[j]).collect();
-                    let mut assembled = Percept::default();
-                    scene.percept_into(&tracked[i], &others, prey.as_ref(), &mut assembled);
-                    let simulated = env.percept(i);
-                    assert_eq!(assembled.neighbours.len(), simulated.neighbours.len());
-                    for (a, s) in assembled.neighbours.iter().zip(&simulated.neighbours) {
-                        assert_eq!(a.pose, s.pose);
-                        assert!((a.velocity - s.velocity).norm() < 1e-4);
-                    }
-                    assert_eq!(assembled.nearest_wall_point, simulated.nearest_wall_point);
-                    assert_eq!(assembled.obstacles, simulated.obstacles);
-                    assert_eq!(assembled.target, simulated.target);
-                    assert_eq!(assembled.prey.is_some(), simulated.prey.is_some());
-                    assert!((assembled.twist.v - simulated.twist.v).abs() < 1e-4);
-                    assert!((assembled.twist.w - simulated.twist.w).abs() < 1e-4);
-                }
-                before = now;
-                prey_before = env.prey().map(|p| p.position);
-            }
-        }
     }
 }

@@ -20,10 +20,12 @@
 
 use hcswarm_adapters::{AdapterError, RobotAdapter, Sensed};
 use hcswarm_core::{Task, WheelSpeeds};
-use hcswarm_policy_server::{BatchInput, Engine, PolicyServer, ServerConfig};
+use hcswarm_inference::{BatchInput, Engine};
+use hcswarm_policy_server::{PolicyServer, ServerConfig};
 use hcswarm_runtime::{Runtime, RuntimeConfig, Stage};
 use hcswarm_sim::{Env, TaskConfig};
-use hcswarm_transport::{ZenohEndpoints, free_loopback_port, now_ns, open_session};
+use hcswarm_transport::loopback::{ANY_LOOPBACK_PORT, open_listening};
+use hcswarm_transport::{ZenohEndpoints, now_ns, open_session};
 use hdrhistogram::Histogram;
 use std::path::Path;
 use std::sync::Arc;
@@ -145,21 +147,19 @@ fn parent() {
             .into_iter()
             .flat_map(|hz| recorder_modes().into_iter().map(move |r| (hz, r)))
         {
-            let port = free_loopback_port().unwrap();
-            let endpoint = format!("tcp/127.0.0.1:{port}");
             let repository = tempfile::tempdir().unwrap();
             let mut config = ServerConfig::new(SWARM, repository.path().to_owned(), "t");
             config.initial_bundle = Some(bundle.clone());
             config.admin_addr = "127.0.0.1:0".parse().unwrap();
-            config.zenoh = endpoints(Some(&endpoint), None, low_latency);
+            config.zenoh = endpoints(Some(ANY_LOOPBACK_PORT), None, low_latency);
             let server = tokio.block_on(PolicyServer::start(config)).unwrap();
+            let endpoint = server.zenoh_listening().remove(0);
             // The raw echo lives in the server's process, on a session of its own, and
             // answers from a thread of its own as the server answers from its worker.
             // On a known port the robots' process connects to directly, so the raw path never
             // depends on peers finding each other through the server.
-            let echo_endpoint = format!("tcp/127.0.0.1:{}", free_loopback_port().unwrap());
-            let echo = open_session(&endpoints(
-                Some(&echo_endpoint),
+            let (echo, echo_endpoint) = open_listening(&endpoints(
+                Some(ANY_LOOPBACK_PORT),
                 Some(&endpoint),
                 low_latency,
             ))

@@ -11,26 +11,21 @@
 //! new key: each robot's status, sent once a second, says how many it had stopped by
 //! then), the node's late ticks (a robot's command missing when the tick came), collisions,
 //! CPU in cores (of this host's), resident memory per robot (the process's growth from before the
-//! runtimes start, over the team), and messages per second (percepts, observations,
+//! stack starts, over the team), and messages per second (percepts, observations,
 //! actions and wheel commands counted from the reports, plus the node's states).
 //!
 //! Run with: `cargo bench -p hcswarm-tests --bench swarm_scale`
 //! (`HCSWARM_SCALE_ROBOTS=10,100` picks the sizes, `HCSWARM_SCALE_SECONDS` the seconds of
 //! control per size, 30 by default).
 
-use hcswarm_adapters::{RobotAdapter, SimAdapter, SimNode, SimNodeConfig, StepMode};
-use hcswarm_core::{SimStateMsg, StatusMsg, Task, WireMessage};
-use hcswarm_policy_server::{PolicyServer, ServerConfig};
-use hcswarm_runtime::{RuntimeConfig, Stage, run_fleet};
-use hcswarm_sim::TaskConfig;
-use hcswarm_transport::{ZenohEndpoints, free_loopback_port, open_session};
+use hcswarm_core::Task;
+use hcswarm_runtime::Stage;
+use hcswarm_stack::{Sessions, StackBuilder};
+use hcswarm_task::TaskConfig;
 use hdrhistogram::Histogram;
 use std::collections::HashMap;
 use std::path::Path;
-use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
-use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
-use zenoh::Wait;
 
 const SWARM: &str = "scale";
 const CHILD_ENV: &str = "HCSWARM_SCALE_CHILD";
@@ -121,95 +116,41 @@ fn rss() -> u64 {
 }
 
 fn child(n: usize) {
-    let tokio = tokio::runtime::Runtime::new().unwrap();
-    let hub = format!("tcp/127.0.0.1:{}", free_loopback_port().unwrap());
-    let peer = || ZenohEndpoints::new(&["tcp/127.0.0.1:0".into()], std::slice::from_ref(&hub));
-    let repository = tempfile::tempdir().unwrap();
-    let mut server_config = ServerConfig::new(SWARM, repository.path().to_owned(), "t");
-    server_config.initial_bundle =
-        Some(Path::new(env!("CARGO_MANIFEST_DIR")).join("../models/mappo-navigation-3/3"));
-    server_config.admin_addr = "127.0.0.1:0".parse().unwrap();
-    server_config.zenoh = ZenohEndpoints::new(std::slice::from_ref(&hub), &[]);
-    let server = tokio.block_on(PolicyServer::start(server_config)).unwrap();
-
     let ticks = seconds() * 10;
     let mut task = TaskConfig::new(Task::Navigation, n);
     task.episode_limit = ticks as u32;
-    let mut node = SimNodeConfig::new(SWARM, task.clone(), peer());
-    node.episodes = Some(1);
-    node.mode = StepMode::RealTime;
-    node.ready_timeout = Duration::from_secs(120);
-    let configs: Vec<RuntimeConfig> = node
-        .robots
-        .iter()
-        .map(|robot| {
-            let mut config = RuntimeConfig::new(SWARM, robot, task.clone(), peer());
-            config.policy_timeout = Duration::from_secs(120);
-            config
-        })
-        .collect();
-    // The states tell when the ticks start.
-    let watcher = open_session(&peer()).unwrap();
-    let states = Arc::new(AtomicU64::new(0));
-    let counter = states.clone();
-    let _states = watcher
-        .declare_subscriber(format!("hcswarm/{SWARM}/sim/state"))
-        .callback(move |s| {
-            if SimStateMsg::from_bytes(&s.payload().to_bytes()).is_ok() {
-                counter.fetch_add(1, Ordering::Relaxed);
-            }
-        })
-        .wait()
-        .unwrap();
-    // Each robot's newest status (ticks and stopped ticks so far), for the start-up's share.
-    let newest: Arc<Mutex<HashMap<String, (u64, u64)>>> = Arc::default();
-    let sink = newest.clone();
-    let _statuses = watcher
-        .declare_subscriber(format!("hcswarm/{SWARM}/robot/*/status"))
-        .callback(move |s| {
-            if let Ok(m) = StatusMsg::from_bytes(&s.payload().to_bytes()) {
-                let mut newest = sink.lock().unwrap();
-                newest.insert(m.robot, (m.ticks, m.stopped_ticks));
-            }
-        })
-        .wait()
-        .unwrap();
     let before = rss();
-    let session = open_session(&peer()).unwrap();
-    let stop = AtomicBool::new(false);
-    let never = AtomicBool::new(false);
-    let (node_report, outcomes, steady, start_up) = std::thread::scope(|scope| {
-        let fleet = scope.spawn(|| {
-            run_fleet(
-                &session,
-                configs,
-                |session, config| {
-                    SimAdapter::with_express(session, SWARM, &config.robot, config.express)
-                        .map(|a| Box::new(a) as Box<dyn RobotAdapter>)
-                        .map_err(|e| e.to_string())
-                },
-                &stop,
-            )
-        });
-        let node = scope.spawn(|| SimNode::run(node, &never));
-        // Steady state: from the tenth tick to the end of the episode.
-        while states.load(Ordering::Relaxed) < 10 && !node.is_finished() {
-            std::thread::sleep(Duration::from_millis(20));
-        }
-        let (cpu0, t0, resident) = (cpu_time(), Instant::now(), rss());
-        // The first 2 s of ticks: what every robot had stopped by then, by its statuses
-        // (one a second each, so up to a second later).
-        while states.load(Ordering::Relaxed) < START_UP_TICKS && !node.is_finished() {
-            std::thread::sleep(Duration::from_millis(20));
-        }
-        std::thread::sleep(Duration::from_millis(1100));
-        let start_up = newest.lock().unwrap().clone();
-        let report = node.join().unwrap().expect("the node runs");
-        let steady = (cpu_time() - cpu0, t0.elapsed(), resident);
-        stop.store(true, Ordering::Relaxed);
-        (report, fleet.join().unwrap(), steady, start_up)
+    let mut stack = StackBuilder::new(SWARM, task.clone())
+        .bundle(Path::new(env!("CARGO_MANIFEST_DIR")).join("../models/mappo-navigation-3/3"))
+        .real_time(true)
+        .sessions(Sessions::Shared)
+        .sim_config(|node| node.ready_timeout = Duration::from_secs(120))
+        .runtime_config(|config| config.policy_timeout = Duration::from_secs(120))
+        .start()
+        .unwrap();
+    let tap = stack.tap();
+    // Steady state: from the tenth tick to the end of the episode.
+    tap.wait_for(Duration::from_secs(180), |s| {
+        s.states >= 10 || !s.episodes.is_empty()
     });
-    tokio.block_on(server.shutdown());
+    let (cpu0, t0, resident) = (cpu_time(), Instant::now(), rss());
+    // The first 2 s of ticks: what every robot had stopped by then, by the first status
+    // each sent after them (one a second each).
+    tap.wait_for(Duration::from_secs(180), |s| {
+        s.states >= START_UP_TICKS || !s.episodes.is_empty()
+    });
+    tap.wait_for(Duration::from_secs(5), |s| {
+        s.statuses.len() == n && s.statuses.values().all(|st| st.ticks >= START_UP_TICKS)
+    });
+    let start_up: HashMap<String, (u64, u64)> = tap.with(|s| {
+        s.statuses
+            .iter()
+            .map(|(r, st)| (r.clone(), (st.ticks, st.stopped_ticks)))
+            .collect()
+    });
+    let node_report = stack.wait_world().expect("the node runs");
+    let steady = (cpu_time() - cpu0, t0.elapsed(), resident);
+    let outcomes = stack.shutdown().unwrap().robots;
 
     let mut total =
         Histogram::<u64>::new_with_bounds(1, 60_000_000, hcswarm_runtime::SIGNIFICANT_FIGURES)

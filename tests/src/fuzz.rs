@@ -14,7 +14,7 @@ use hcswarm_core::{
     ActionMsg, EpisodeMsg, ObservationMsg, PerceptMsg, PoseMsg, SceneMsg, SimStateMsg, StatusMsg,
     WheelCommandMsg, WireMessage,
 };
-use hcswarm_policy_server::Engine;
+use hcswarm_inference::Engine;
 use std::collections::BTreeMap;
 
 /// A fuzz target's body.

@@ -3,19 +3,17 @@
 //! API) for a stated time, with faults drawn from a seeded schedule. `soak` is shared by
 //! the short CI test below and the long bench (`cargo bench -p hcswarm-tests --bench soak`).
 
-use hcswarm_adapters::epuck::{EmulatorConfig, EpuckAdapter, EpuckConfig, EpuckEmulator, LinkLoss};
 use hcswarm_core::{ObservationMsg, PoseMsg, StatusMsg, Task, WIRE_VERSION, WireMessage, pose};
-use hcswarm_policy_server::{PolicyServer, ServerConfig};
-use hcswarm_runtime::{Runtime, RuntimeConfig};
-use hcswarm_sim::TaskConfig;
-use hcswarm_transport::{ZenohEndpoints, free_loopback_port, now_ns, open_session};
+use hcswarm_sim_node::{EmulatorConfig, LinkLoss};
+use hcswarm_stack::{Sessions, StackBuilder, World};
+use hcswarm_task::TaskConfig;
+use hcswarm_transport::{ZenohEndpoints, now_ns};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::{Arc, Mutex};
-use std::thread::JoinHandle;
 use std::time::{Duration, Instant};
 use zenoh::Wait;
 
@@ -130,71 +128,6 @@ fn models() -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).join("../models")
 }
 
-/// One robot's runtime thread and its own stop flag.
-struct RobotThread {
-    stop: Arc<AtomicBool>,
-    thread: JoinHandle<u64>,
-}
-
-fn start_robot(i: usize, address: String, zenoh: ZenohEndpoints, task: TaskConfig) -> RobotThread {
-    let stop = Arc::new(AtomicBool::new(false));
-    let flag = stop.clone();
-    let thread = std::thread::spawn(move || {
-        let robot = format!("robot-{i}");
-        let mut config = RuntimeConfig::new(SWARM, &robot, task, zenoh);
-        config.status_period = Duration::from_millis(100);
-        let Ok(mut runtime) = Runtime::connect(config) else {
-            return 0;
-        };
-        let task = runtime.config().task.clone();
-        let epuck = EpuckConfig::new(&address);
-        let Ok(mut adapter) = EpuckAdapter::new(runtime.session(), SWARM, &robot, &task, &epuck)
-        else {
-            return 0;
-        };
-        runtime
-            .run(&mut adapter, &flag)
-            .map(|r| r.ticks)
-            .unwrap_or(0)
-    });
-    RobotThread { stop, thread }
-}
-
-impl RobotThread {
-    fn finish(self) -> u64 {
-        self.stop.store(true, Ordering::Relaxed);
-        self.thread.join().unwrap_or(0)
-    }
-}
-
-struct Server {
-    tokio: tokio::runtime::Runtime,
-    config: ServerConfig,
-    running: Option<PolicyServer>,
-}
-
-impl Server {
-    fn start(&mut self) {
-        let server = self
-            .tokio
-            .block_on(PolicyServer::start(self.config.clone()))
-            .expect("the policy server starts");
-        self.running = Some(server);
-    }
-
-    fn stop(&mut self) {
-        if let Some(s) = self.running.take() {
-            self.tokio.block_on(s.shutdown());
-        }
-    }
-
-    fn admin(&self) -> Option<String> {
-        self.running
-            .as_ref()
-            .map(|s| format!("http://{}", s.admin_addr))
-    }
-}
-
 fn upload(
     http: &reqwest::blocking::Client,
     base: &str,
@@ -262,18 +195,26 @@ pub fn soak(config: &SoakConfig) -> SoakReport {
         rss_start_kib,
         ..SoakReport::default()
     };
-    let hub_endpoint = format!("tcp/127.0.0.1:{}", free_loopback_port().unwrap());
-    let hub = open_session(&ZenohEndpoints::new(
-        std::slice::from_ref(&hub_endpoint),
-        &[],
-    ))
-    .unwrap();
-    let peer = || {
-        ZenohEndpoints::new(
-            &["tcp/127.0.0.1:0".into()],
-            std::slice::from_ref(&hub_endpoint),
-        )
-    };
+    let task = TaskConfig::new(Task::Rendezvous, ROBOTS);
+    let ids: Vec<String> = (0..ROBOTS).map(|i| format!("robot-{i}")).collect();
+    let mut emulator = EmulatorConfig::new(SWARM, task.clone(), 0, ZenohEndpoints::default());
+    emulator.link_loss = LinkLoss::Watchdog(WATCHDOG);
+    // Emulated E-puck2s forever, a runtime (and session) per robot through the E-puck2
+    // adapter, the policy server serving the team with a second bundle in its repository.
+    let served = ids.clone();
+    let mut stack = StackBuilder::new(SWARM, task)
+        .bundle(models().join("mappo-rendezvous-3/3"))
+        .upload(vec![models().join("hcmarl-rendezvous-3/1")])
+        .admin_token("token")
+        .real_time(true)
+        .seed(config.seed)
+        .episodes(None)
+        .world(World::Emulator(Box::new(emulator)))
+        .sessions(Sessions::PerRobot)
+        .server_config(move |c| c.robots = Some(served))
+        .runtime_config(|c| c.status_period = Duration::from_millis(100))
+        .start()
+        .unwrap();
     let keys = hcswarm_core::SwarmKeys::new(SWARM).unwrap();
 
     let stops = Arc::new(Mutex::new(Stops {
@@ -281,7 +222,8 @@ pub fn soak(config: &SoakConfig) -> SoakReport {
         intervals: Vec::new(),
     }));
     let s = stops.clone();
-    let _status = hub
+    let _status = stack
+        .hub()
         .declare_subscriber(keys.all_robots(hcswarm_core::RobotTopic::Status))
         .callback(move |sample| {
             let Ok(m) = StatusMsg::from_bytes(&sample.payload().to_bytes()) else {
@@ -308,42 +250,11 @@ pub fn soak(config: &SoakConfig) -> SoakReport {
         .wait()
         .unwrap();
 
-    let repository = tempfile::tempdir().unwrap();
-    let mut server_config = ServerConfig::new(SWARM, repository.path().to_owned(), "token");
-    server_config.initial_bundle = Some(models().join("mappo-rendezvous-3/3"));
-    server_config.admin_addr = "127.0.0.1:0".parse().unwrap();
-    server_config.robots = Some((0..ROBOTS).map(|i| format!("robot-{i}")).collect());
-    server_config.zenoh = peer();
-    let mut server = Server {
-        tokio: tokio::runtime::Runtime::new().unwrap(),
-        config: server_config,
-        running: None,
-    };
-    server.start();
     let http = reqwest::blocking::Client::builder()
         .timeout(Duration::from_secs(20))
         .build()
         .unwrap();
-    let second = models().join("hcmarl-rendezvous-3/1");
-    let status = upload(
-        &http,
-        &server.admin().unwrap(),
-        "hcmarl-rendezvous-3",
-        "1",
-        &bundle_files(&second),
-    );
-    assert_eq!(status, 201, "the second bundle uploads");
-
-    let task = TaskConfig::new(Task::Rendezvous, ROBOTS);
-    let mut emulator = EmulatorConfig::new(SWARM, task.clone(), 0, peer());
-    emulator.seed = config.seed;
-    emulator.episodes = None;
-    emulator.link_loss = LinkLoss::Watchdog(WATCHDOG);
-    let emulator = Arc::new(EpuckEmulator::start(emulator).unwrap());
-    let addresses: Vec<String> = emulator.addresses().iter().map(|a| a.to_string()).collect();
-    let mut robots: Vec<RobotThread> = (0..ROBOTS)
-        .map(|i| start_robot(i, addresses[i].clone(), peer(), task.clone()))
-        .collect();
+    let emulator = stack.emulator().unwrap();
 
     // The watcher: every 5 ms, each robot's wheels and the age of its command.
     let slow_window = Arc::new(AtomicBool::new(false));
@@ -381,11 +292,18 @@ pub fn soak(config: &SoakConfig) -> SoakReport {
     };
 
     // A rogue peer for pose forgeries and floods.
-    let rogue = open_session(&peer()).unwrap();
+    let rogue = stack.open_peer().unwrap();
     let mut clears: Vec<Instant> = Vec::new();
     let mut model = 0usize;
     let mut upload_version = 100u32;
-    std::thread::sleep(Duration::from_secs(3));
+    // Faults start once every robot drives.
+    assert!(
+        stack.tap().wait_for(Duration::from_secs(60), |s| {
+            ids.iter()
+                .all(|r| s.statuses.get(r).is_some_and(|st| st.reason.is_none()))
+        }),
+        "the robots never drove"
+    );
     report.rss_timeline_kib.push((started.elapsed(), rss_kib()));
     let tenth = config.duration / 10;
     while started.elapsed() < config.duration {
@@ -397,24 +315,17 @@ pub fn soak(config: &SoakConfig) -> SoakReport {
         match rng.random_range(0..10) {
             0 => {
                 count(&mut report, "policy server killed and restarted");
-                server.stop();
+                stack.stop_server();
                 std::thread::sleep(outage);
-                server.start();
+                stack.restart_server().expect("the policy server starts");
                 clears.push(Instant::now());
             }
             1 => {
                 count(&mut report, "runtime killed and restarted");
-                let i = rng.random_range(0..ROBOTS);
-                let old = std::mem::replace(
-                    &mut robots[i],
-                    RobotThread {
-                        stop: Arc::new(AtomicBool::new(true)),
-                        thread: std::thread::spawn(|| 0),
-                    },
-                );
-                report.ticks += old.finish();
+                let robot = &ids[rng.random_range(0..ROBOTS)];
+                stack.stop_robot(robot).expect("a robot of its own session");
                 std::thread::sleep(outage);
-                robots[i] = start_robot(i, addresses[i].clone(), peer(), task.clone());
+                stack.restart_robot(robot).expect("the robot starts again");
                 clears.push(Instant::now());
             }
             2 => {
@@ -512,7 +423,7 @@ pub fn soak(config: &SoakConfig) -> SoakReport {
             }
             8 => {
                 count(&mut report, "bad upload");
-                if let Some(base) = server.admin() {
+                if let Some(base) = stack.admin_url() {
                     let mut files = bundle_files(&models().join("mappo-rendezvous-3/3"));
                     let which = rng.random_range(0..3);
                     for (name, bytes) in &mut files {
@@ -542,7 +453,7 @@ pub fn soak(config: &SoakConfig) -> SoakReport {
             }
             _ => {
                 count(&mut report, "hot swap");
-                if let Some(base) = server.admin() {
+                if let Some(base) = stack.admin_url() {
                     model += 1;
                     let (name, version) = if model % 2 == 1 {
                         ("hcmarl-rendezvous-3", "1")
@@ -556,16 +467,14 @@ pub fn soak(config: &SoakConfig) -> SoakReport {
             }
         }
     }
+    // The schedule's quiet tail: the last fault's robots recover, watched, before the end.
     std::thread::sleep(Duration::from_secs(2));
-    for r in robots {
-        report.ticks += r.finish();
-    }
     over.store(true, Ordering::Relaxed);
     watcher.join().unwrap();
-    emulator.stop();
-    let emulator = Arc::into_inner(emulator).expect("the watcher let go of the emulator");
-    let world = emulator.join().unwrap();
-    server.stop();
+    drop(emulator);
+    let done = stack.shutdown().unwrap();
+    report.ticks = done.robot_ticks();
+    let world = done.world.expect("the emulator's report");
     report.episodes = world.episodes.len();
     report.successes = world.episodes.iter().filter(|e| e.success).count();
     report.collisions = world.episodes.iter().map(|e| u64::from(e.collisions)).sum();

@@ -6,19 +6,19 @@
 //! model. Real time, 10 Hz. Faults:
 //! a Wi-Fi cut; a lost track and a capture topic full of forged, broken and stale poses.
 
-use hcswarm_adapters::PoseCounts;
-use hcswarm_adapters::SimNodeReport;
-use hcswarm_adapters::epuck::{
-    EmulatorConfig, EpuckAdapter, EpuckConfig, EpuckEmulator, LinkConfig, LinkLoss,
-};
+use hcswarm_adapters::epuck::{EpuckAdapter, EpuckConfig, LinkConfig};
+use hcswarm_adapters::{AdapterError, PoseCounts, RobotAdapter, Sensed};
 use hcswarm_core::{PoseMsg, SimStateMsg, Task, WIRE_VERSION, WheelSpeeds, WireMessage, pose};
-use hcswarm_policy_server::{PolicyServer, ServerConfig};
-use hcswarm_runtime::{Runtime, RuntimeConfig, RuntimeReport};
-use hcswarm_sim::TaskConfig;
-use hcswarm_transport::{ZenohEndpoints, free_loopback_port, open_session};
+use hcswarm_runtime::RuntimeReport;
+use hcswarm_sim_node::{EmulatorConfig, EpuckEmulator, LinkLoss, SimNodeReport};
+use hcswarm_stack::{Sessions, StackBuilder, World};
+use hcswarm_task::TaskConfig;
+use hcswarm_transport::ZenohEndpoints;
+use hcswarm_transport::loopback::wait_until;
+use std::collections::BTreeMap;
 use std::path::Path;
-use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, AtomicU32, Ordering};
+use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 use zenoh::Wait;
 
@@ -37,28 +37,74 @@ fn run_emulated(
     run_emulated_with(|_| {}, during)
 }
 
+/// What a robot's E-puck2 adapter had seen when the runtime last stopped it.
+type AdapterCounts = Arc<Mutex<BTreeMap<String, (u64, PoseCounts)>>>;
+
+/// The E-puck2 adapter, noting its link's connections and its pose counts whenever the
+/// runtime stops the robot (last: at the shutdown).
+struct Counted {
+    robot: String,
+    inner: EpuckAdapter,
+    counts: AdapterCounts,
+}
+
+impl RobotAdapter for Counted {
+    fn sense(&mut self, timeout: Duration) -> Result<Option<Sensed>, AdapterError> {
+        self.inner.sense(timeout)
+    }
+    fn actuate(&mut self, sensed: &Sensed, wheels: WheelSpeeds) -> Result<(), AdapterError> {
+        self.inner.actuate(sensed, wheels)
+    }
+    fn stop(&mut self) {
+        self.inner.stop();
+        let seen = (self.inner.link().connections(), self.inner.pose_counts());
+        self.counts.lock().unwrap().insert(self.robot.clone(), seen);
+    }
+    fn dropped(&self) -> u64 {
+        self.inner.dropped()
+    }
+}
+
 /// [`run_emulated`] with the emulator's configuration adjusted first.
 fn run_emulated_with(
     adjust: impl FnOnce(&mut EmulatorConfig),
     during: impl FnOnce(&EpuckEmulator, &zenoh::Session, &AtomicU32, Arc<AtomicBool>),
 ) -> (SimNodeReport, Vec<RobotRun>) {
-    let port = free_loopback_port().unwrap();
-    let hub_endpoint = format!("tcp/127.0.0.1:{port}");
-    let hub = open_session(&ZenohEndpoints::new(
-        std::slice::from_ref(&hub_endpoint),
-        &[],
-    ))
-    .unwrap();
-    let peer = || {
-        ZenohEndpoints::new(
-            &["tcp/127.0.0.1:0".into()],
-            std::slice::from_ref(&hub_endpoint),
-        )
-    };
+    let task = TaskConfig::new(Task::Rendezvous, 3);
+    let mut emulator = EmulatorConfig::new(SWARM, task.clone(), 0, ZenohEndpoints::default());
+    adjust(&mut emulator);
+    let counts: AdapterCounts = Arc::default();
+    let noted = counts.clone();
+    // One host drives every robot: one Zenoh session, one Wi-Fi link (and thread) per robot.
+    let mut stack = StackBuilder::new(SWARM, task)
+        .bundle(Path::new(env!("CARGO_MANIFEST_DIR")).join("../models/mappo-rendezvous-3/3"))
+        .real_time(true)
+        .seed(11)
+        .world(World::Emulator(Box::new(emulator)))
+        .sessions(Sessions::Shared)
+        .adapter(move |cx| {
+            let address = cx.emulator.expect("the emulator's port").to_string();
+            let inner = EpuckAdapter::new(
+                cx.session,
+                SWARM,
+                &cx.config.robot,
+                &cx.config.task,
+                &EpuckConfig::new(&address),
+            )
+            .map_err(|e| e.to_string())?;
+            Ok(Box::new(Counted {
+                robot: cx.config.robot.clone(),
+                inner,
+                counts: noted.clone(),
+            }))
+        })
+        .start()
+        .unwrap();
     let keys = hcswarm_core::SwarmKeys::new(SWARM).unwrap();
     let step = Arc::new(AtomicU32::new(0));
     let s = step.clone();
-    let _state = hub
+    let _state = stack
+        .hub()
         .declare_subscriber(keys.sim("state").unwrap())
         .callback(move |sample| {
             if let Ok(m) = SimStateMsg::from_bytes(&sample.payload().to_bytes()) {
@@ -67,57 +113,26 @@ fn run_emulated_with(
         })
         .wait()
         .unwrap();
-
-    let tokio = tokio::runtime::Runtime::new().unwrap();
-    let repository = tempfile::tempdir().unwrap();
-    let mut server = ServerConfig::new(SWARM, repository.path().to_owned(), "token");
-    server.initial_bundle =
-        Some(Path::new(env!("CARGO_MANIFEST_DIR")).join("../models/mappo-rendezvous-3/3"));
-    server.admin_addr = "127.0.0.1:0".parse().unwrap();
-    server.zenoh = peer();
-    let server = tokio.block_on(PolicyServer::start(server)).unwrap();
-
-    let task = TaskConfig::new(Task::Rendezvous, 3);
-    let mut emulator = EmulatorConfig::new(SWARM, task.clone(), 0, peer());
-    emulator.seed = 11;
-    adjust(&mut emulator);
-    let emulator = EpuckEmulator::start(emulator).unwrap();
-
-    let stop = Arc::new(AtomicBool::new(false));
-    // One host drives every robot: one Zenoh session, one Wi-Fi link per robot.
-    let host = open_session(&peer()).unwrap();
-    let runtimes: Vec<_> = emulator
-        .addresses()
-        .iter()
-        .enumerate()
-        .map(|(i, addr)| {
-            let robot = format!("robot-{i}");
-            let config = RuntimeConfig::new(SWARM, &robot, task.clone(), peer());
-            let epuck = EpuckConfig::new(&addr.to_string());
-            let (stop, host) = (stop.clone(), host.clone());
-            std::thread::spawn(move || -> RobotRun {
-                let mut runtime = Runtime::on_session(host, config).unwrap();
-                let task = runtime.config().task.clone();
-                let mut adapter =
-                    EpuckAdapter::new(runtime.session(), SWARM, &robot, &task, &epuck).unwrap();
-                let report = runtime.run(&mut adapter, &stop).unwrap();
-                (report, adapter.link().connections(), adapter.pose_counts())
-            })
+    assert!(
+        wait_until(Duration::from_secs(60), || step.load(Ordering::Relaxed)
+            >= 2),
+        "the emulator never ticked"
+    );
+    let over = Arc::new(AtomicBool::new(false));
+    let emulator = stack.emulator().unwrap();
+    during(&emulator, stack.hub(), &step, over.clone());
+    drop(emulator);
+    let report = stack.wait_world().unwrap();
+    over.store(true, Ordering::Relaxed);
+    let outcomes = stack.shutdown().unwrap().robots;
+    let counts = counts.lock().unwrap();
+    let robots = outcomes
+        .into_iter()
+        .map(|o| {
+            let (connections, poses) = counts[&o.robot];
+            (o.result.unwrap(), connections, poses)
         })
         .collect();
-
-    let deadline = Instant::now() + Duration::from_secs(60);
-    while step.load(Ordering::Relaxed) < 2 {
-        assert!(Instant::now() < deadline, "the emulator never ticked");
-        std::thread::sleep(Duration::from_millis(5));
-    }
-    let over = Arc::new(AtomicBool::new(false));
-    during(&emulator, &hub, &step, over.clone());
-    let report = emulator.join().unwrap();
-    over.store(true, Ordering::Relaxed);
-    stop.store(true, Ordering::Relaxed);
-    let robots = runtimes.into_iter().map(|r| r.join().unwrap()).collect();
-    tokio.block_on(server.shutdown());
     (report, robots)
 }
 
@@ -183,7 +198,8 @@ fn robots_never_drive_on_forged_broken_or_stale_poses() {
         });
         emulator.hide_poses(1, hidden);
         let lost = Instant::now();
-        // The pose timeout (3 periods), one tick to see it, one to send the stop.
+        // The bound under test: the pose timeout (3 periods), one tick to see it, one to
+        // send the stop; from then until the track returns, robot-1 must not move.
         std::thread::sleep(Duration::from_millis(500));
         while lost.elapsed() < hidden {
             let w = emulator.wheels(1);

@@ -5,16 +5,12 @@
 //! panics mid-episode on a shared worker: it alone stops; every other robot acts on every
 //! tick but, on the faulty robot's worker, the one the panic's report takes.
 
-use hcswarm_adapters::{
-    AdapterError, RobotAdapter, Sensed, SimAdapter, SimNode, SimNodeConfig, StepMode,
-};
+use hcswarm_adapters::{AdapterError, RobotAdapter, Sensed, SimAdapter};
 use hcswarm_core::{Task, WheelSpeeds};
-use hcswarm_policy_server::{PolicyServer, ServerConfig};
-use hcswarm_runtime::{RuntimeConfig, run_fleet};
-use hcswarm_sim::TaskConfig;
-use hcswarm_transport::{ZenohEndpoints, free_loopback_port, open_session};
+use hcswarm_sim_node::StepMode;
+use hcswarm_stack::{Sessions, StackBuilder};
+use hcswarm_task::TaskConfig;
 use std::path::Path;
-use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::Duration;
 
 const SWARM: &str = "fleet";
@@ -72,70 +68,35 @@ fn forty_robots_share_a_session_and_one_robots_fault_stops_it_alone() {
     // panicking worker's other robots wait. Resolve one now, so the fault costs them at most
     // the one tick the report itself takes.
     let _ = std::backtrace::Backtrace::force_capture().to_string();
-    let tokio = tokio::runtime::Runtime::new().unwrap();
-    let hub_endpoint = format!("tcp/127.0.0.1:{}", free_loopback_port().unwrap());
-    let peer = || {
-        ZenohEndpoints::new(
-            &["tcp/127.0.0.1:0".into()],
-            std::slice::from_ref(&hub_endpoint),
-        )
-    };
-    let repository = tempfile::tempdir().unwrap();
-    let mut server_config = ServerConfig::new(SWARM, repository.path().to_owned(), "t");
-    server_config.initial_bundle =
-        Some(Path::new(env!("CARGO_MANIFEST_DIR")).join("../models/mappo-rendezvous-3/3"));
-    server_config.admin_addr = "127.0.0.1:0".parse().unwrap();
-    server_config.zenoh = ZenohEndpoints::new(std::slice::from_ref(&hub_endpoint), &[]);
-    let server = tokio.block_on(PolicyServer::start(server_config)).unwrap();
-
     let mut task = TaskConfig::new(Task::Rendezvous, ROBOTS);
     assert!(
         task.arena_half_extent_m > 1.5,
         "a team of {ROBOTS} gets a larger arena"
     );
     task.episode_limit = TICKS;
-    let mut node = SimNodeConfig::new(SWARM, task.clone(), peer());
-    node.seed = 3;
-    node.episodes = Some(1);
-    node.mode = StepMode::LockStep {
-        timeout: Duration::from_millis(300),
-    };
-    let configs: Vec<RuntimeConfig> = node
-        .robots
-        .iter()
-        .map(|robot| {
-            let mut config = RuntimeConfig::new(SWARM, robot, task.clone(), peer());
-            config.action_deadline = Duration::from_millis(1000);
-            config.sense_timeout = Duration::from_secs(3);
-            config
+    let mut stack = StackBuilder::new(SWARM, task)
+        .bundle(Path::new(env!("CARGO_MANIFEST_DIR")).join("../models/mappo-rendezvous-3/3"))
+        .seed(3)
+        .sessions(Sessions::Shared)
+        .sim_config(|node| {
+            node.mode = StepMode::LockStep {
+                timeout: Duration::from_millis(300),
+            }
         })
-        .collect();
-    let session = open_session(&peer()).unwrap();
-    let stop = AtomicBool::new(false);
-    let never = AtomicBool::new(false);
-    let (report, outcomes) = std::thread::scope(|scope| {
-        let fleet = scope.spawn(|| {
-            run_fleet(
-                &session,
-                configs,
-                |session, config| {
-                    let inner =
-                        SimAdapter::with_express(session, SWARM, &config.robot, config.express)
-                            .map_err(|e| e.to_string())?;
-                    Ok(match config.robot.as_str() {
-                        FAULTY => Box::new(Faulty { inner, sensed: 0 }) as Box<dyn RobotAdapter>,
-                        THREADED => Box::new(Threaded(inner)),
-                        _ => Box::new(inner),
-                    })
-                },
-                &stop,
-            )
-        });
-        let report = SimNode::run(node, &never).unwrap();
-        stop.store(true, Ordering::Relaxed);
-        (report, fleet.join().unwrap())
-    });
-    tokio.block_on(server.shutdown());
+        .adapter(|cx| {
+            let inner =
+                SimAdapter::with_express(cx.session, SWARM, &cx.config.robot, cx.config.express)
+                    .map_err(|e| e.to_string())?;
+            Ok(match cx.config.robot.as_str() {
+                FAULTY => Box::new(Faulty { inner, sensed: 0 }) as Box<dyn RobotAdapter>,
+                THREADED => Box::new(Threaded(inner)),
+                _ => Box::new(inner),
+            })
+        })
+        .start()
+        .unwrap();
+    let report = stack.wait_world().unwrap();
+    let outcomes = stack.shutdown().unwrap().robots;
 
     let steps = u64::from(report.episodes[0].steps);
     assert_eq!(steps, u64::from(TICKS), "the episode runs to its limit");

@@ -1,19 +1,16 @@
 //! Recording a real swarm: ten robots on Rendezvous in lock-step, the policy server, one
-//! runtime per robot, a recorder on the hub. Nothing the stack sent is missing from the
+//! runtime per robot, a recorder on the hub (`hcswarm demo --record`'s stack). Nothing the stack sent is missing from the
 //! file, every derived channel carries its schema, the recorded run re-runs bit for bit,
 //! and a recording with one wheel command changed does not.
 
-use hcswarm_adapters::{SimAdapter, SimNode, SimNodeConfig, StepMode};
 use hcswarm_core::{Task, WheelCommandMsg, WireMessage};
-use hcswarm_policy_server::{PolicyServer, ServerConfig};
-use hcswarm_record::{MESSAGE_ENCODING, Recorder, summarize, verify};
-use hcswarm_runtime::{Runtime, RuntimeConfig};
-use hcswarm_sim::TaskConfig;
-use hcswarm_transport::{ZenohEndpoints, free_loopback_port, open_session};
+use hcswarm_record::{MESSAGE_ENCODING, summarize, verify};
+use hcswarm_stack::{Sessions, StackBuilder};
+use hcswarm_task::TaskConfig;
+use hcswarm_transport::loopback::{open_hub, peer_of, wait_matching};
+use hcswarm_transport::open_session;
 use std::collections::BTreeMap;
 use std::path::Path;
-use std::sync::atomic::AtomicBool;
-use std::sync::{Arc, Mutex};
 use std::time::Duration;
 use zenoh::Wait;
 
@@ -22,76 +19,25 @@ const SWARM: &str = "rec";
 #[test]
 fn a_recorded_ten_robot_run_loses_nothing_and_re_runs_bit_for_bit() {
     let _turn = crate::timed_stack_turn();
-    let tokio = tokio::runtime::Runtime::new().unwrap();
-    let hub_endpoint = format!("tcp/127.0.0.1:{}", free_loopback_port().unwrap());
-    let hub = open_session(&ZenohEndpoints::new(
-        std::slice::from_ref(&hub_endpoint),
-        &[],
-    ))
-    .unwrap();
-    let peer = || {
-        ZenohEndpoints::new(
-            &["tcp/127.0.0.1:0".into()],
-            std::slice::from_ref(&hub_endpoint),
-        )
-    };
     let dir = tempfile::tempdir().unwrap();
     let path = dir.path().join("run.mcap");
-    let recorder = Recorder::start(&hub, SWARM, &path).unwrap();
-    // A second subscriber counts what was sent, key by key.
-    let sent: Arc<Mutex<BTreeMap<String, u64>>> = Arc::default();
-    let counter = sent.clone();
-    let _count = hub
-        .declare_subscriber(format!("hcswarm/{SWARM}/**"))
-        .callback(move |s| {
-            *counter
-                .lock()
-                .unwrap()
-                .entry(s.key_expr().as_str().to_owned())
-                .or_default() += 1;
-        })
-        .wait()
-        .unwrap();
-
-    let repository = tempfile::tempdir().unwrap();
-    let mut server_config = ServerConfig::new(SWARM, repository.path().to_owned(), "t");
-    server_config.initial_bundle =
-        Some(Path::new(env!("CARGO_MANIFEST_DIR")).join("../models/mappo-rendezvous-3/3"));
-    server_config.admin_addr = "127.0.0.1:0".parse().unwrap();
-    server_config.zenoh = peer();
-    let server = tokio.block_on(PolicyServer::start(server_config)).unwrap();
-
     let mut task = TaskConfig::new(Task::Rendezvous, 10);
     task.episode_limit = 60;
-    let mut node = SimNodeConfig::new(SWARM, task.clone(), peer());
-    node.seed = 11;
-    node.episodes = Some(2);
-    node.mode = StepMode::LockStep {
-        timeout: Duration::from_secs(2),
-    };
-    let stop = Arc::new(AtomicBool::new(false));
-    let mut runtimes = Vec::new();
-    for robot in node.robots.clone() {
-        let mut config = RuntimeConfig::new(SWARM, &robot, task.clone(), peer());
-        config.action_deadline = Duration::from_millis(500);
-        config.sense_timeout = Duration::from_secs(3);
-        let stop = stop.clone();
-        runtimes.push(std::thread::spawn(move || {
-            let mut runtime = Runtime::connect(config).unwrap();
-            let mut adapter = SimAdapter::new(runtime.session(), SWARM, &robot).unwrap();
-            runtime.run(&mut adapter, &stop).unwrap()
-        }));
-    }
-    let never = AtomicBool::new(false);
-    let report = SimNode::run(node, &never).unwrap();
-    stop.store(true, std::sync::atomic::Ordering::Relaxed);
-    for r in runtimes {
-        r.join().unwrap();
-    }
-    tokio.block_on(server.shutdown());
-    std::thread::sleep(Duration::from_millis(300));
-    let summary = recorder.finish().unwrap();
-    let sent = sent.lock().unwrap().clone();
+    // The hub counts what was sent, key by key, beside the recorder.
+    let mut stack = StackBuilder::new(SWARM, task.clone())
+        .bundle(Path::new(env!("CARGO_MANIFEST_DIR")).join("../models/mappo-rendezvous-3/3"))
+        .seed(11)
+        .episodes(Some(2))
+        .sessions(Sessions::PerRobot)
+        .action_deadline(Duration::from_millis(500))
+        .record(&path)
+        .count_messages(true)
+        .start()
+        .unwrap();
+    let report = stack.wait_world().unwrap();
+    let done = stack.shutdown().unwrap();
+    let summary = done.recording.unwrap();
+    let sent = done.message_counts;
 
     // Nothing lost: every key with as many messages as the counting subscriber saw, and as
     // many states as the node stepped.
@@ -145,7 +91,8 @@ fn a_recorded_ten_robot_run_loses_nothing_and_re_runs_bit_for_bit() {
         .filter(|m| m.channel.message_encoding == MESSAGE_ENCODING)
         .map(|m| (m.channel.topic.clone(), m.data.to_vec()))
         .collect();
-    let listener = open_session(&peer()).unwrap();
+    let (hub, hub_endpoint) = open_hub(false).unwrap();
+    let listener = open_session(&peer_of(&hub_endpoint)).unwrap();
     let (tx, rx) = std::sync::mpsc::channel();
     let _replayed = listener
         .declare_subscriber(format!("hcswarm/{SWARM}/**"))
@@ -157,7 +104,14 @@ fn a_recorded_ten_robot_run_loses_nothing_and_re_runs_bit_for_bit() {
         })
         .wait()
         .unwrap();
-    std::thread::sleep(Duration::from_millis(500));
+    let probe = hub
+        .declare_publisher(format!("hcswarm/{SWARM}/sim/state"))
+        .wait()
+        .unwrap();
+    assert!(
+        wait_matching(&probe, Duration::from_secs(10)),
+        "the listener's subscription"
+    );
     let published = hcswarm_record::replay(&hub, &path, 20.0, None).unwrap();
     assert_eq!(published, recorded.len() as u64);
     let mut heard = Vec::with_capacity(recorded.len());

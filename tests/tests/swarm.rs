@@ -1,22 +1,20 @@
-//! The whole stack on loopback, each part with its own Zenoh session: a hub session the
-//! others connect to, a policy server with the bundled Navigation model, the simulator node
-//! (lock-step) and one runtime per robot. Faults injected while robots drive: the policy
+//! The whole stack on loopback as `hcswarm demo` builds it (`hcswarm_stack`), each part with
+//! its own Zenoh session: a hub session the others connect to, a policy server with the
+//! bundled Navigation model, the simulator node (lock-step) and one runtime per robot. Faults injected while robots drive: the policy
 //! server dies and comes back, a bundle is swapped, malformed messages arrive.
 
-use hcswarm_adapters::{SimAdapter, SimNode, SimNodeConfig, SimNodeReport, StepMode};
 use hcswarm_core::{
     ActionMsg, RobotTopic, SwarmKeys, Task, WheelCommandMsg, WheelSpeeds, WireMessage,
 };
-use hcswarm_policy_server::{PolicyServer, ServerConfig};
-use hcswarm_runtime::{Runtime, RuntimeConfig, RuntimeReport};
-use hcswarm_sim::TaskConfig;
-use hcswarm_transport::{ZenohEndpoints, free_loopback_port, open_session};
+use hcswarm_runtime::RuntimeReport;
+use hcswarm_sim_node::SimNodeReport;
+use hcswarm_stack::{Sessions, Stack, StackBuilder};
+use hcswarm_task::TaskConfig;
+use hcswarm_transport::loopback::wait_until;
 use std::net::SocketAddr;
 use std::path::{Path, PathBuf};
-use std::sync::atomic::{AtomicBool, Ordering};
-use std::sync::{Arc, Mutex, mpsc};
-use std::thread::JoinHandle;
-use std::time::{Duration, Instant};
+use std::sync::{Arc, Mutex};
+use std::time::Duration;
 use zenoh::Wait;
 
 const SWARM: &str = "e2e";
@@ -33,51 +31,36 @@ struct Bus {
     actions: Vec<ActionMsg>,
 }
 
+/// The stack of `hcswarm demo` with the bus logged at its hub.
 struct Swarm {
-    hub_endpoint: String,
-    /// Zenoh's low-latency transport on every session of the swarm.
-    low_latency: bool,
-    /// Every other session connects here, so its puts reach every subscriber directly.
-    hub: zenoh::Session,
+    stack: Stack,
     bus: Arc<Mutex<Bus>>,
     _subscribers: Vec<zenoh::pubsub::Subscriber<()>>,
-    tokio: tokio::runtime::Runtime,
-    server: Option<PolicyServer>,
-    repository: tempfile::TempDir,
-    stop: Arc<AtomicBool>,
-    runtimes: Vec<JoinHandle<RuntimeReport>>,
-    node: Option<JoinHandle<SimNodeReport>>,
-    /// Each runtime's Prometheus address, as it comes up.
-    metrics: mpsc::Receiver<(String, SocketAddr)>,
 }
 
 impl Swarm {
-    fn peer(&self) -> ZenohEndpoints {
-        let mut z = ZenohEndpoints::new(
-            &["tcp/127.0.0.1:0".into()],
-            std::slice::from_ref(&self.hub_endpoint),
-        );
-        z.low_latency = self.low_latency;
-        z
-    }
-
-    /// Hub, bus log and policy server; then runtimes and the node for one episode.
+    /// Navigation with 3 robots for one lock-step episode from `seed`.
     fn start(seed: u64) -> Self {
         Self::start_with(seed, false)
     }
 
     /// As [`Swarm::start`], every session on the low-latency transport if `low_latency`.
     fn start_with(seed: u64, low_latency: bool) -> Self {
-        let port = free_loopback_port().unwrap();
-        let hub_endpoint = format!("tcp/127.0.0.1:{port}");
-        let mut hub_zenoh = ZenohEndpoints::new(std::slice::from_ref(&hub_endpoint), &[]);
-        hub_zenoh.low_latency = low_latency;
-        let hub = open_session(&hub_zenoh).unwrap();
+        let stack = StackBuilder::new(SWARM, TaskConfig::new(Task::Navigation, 3))
+            .bundle(bundle_dir())
+            .admin_token(TOKEN)
+            .seed(seed)
+            .low_latency(low_latency)
+            .sessions(Sessions::PerRobot)
+            .action_deadline(Duration::from_millis(150))
+            .runtime_config(|config| config.metrics_addr = Some("127.0.0.1:0".parse().unwrap()))
+            .start()
+            .unwrap();
         let keys = SwarmKeys::new(SWARM).unwrap();
         let bus = Arc::new(Mutex::new(Bus::default()));
-        let (metrics_tx, metrics_rx) = mpsc::channel();
         let b = bus.clone();
-        let wheels = hub
+        let wheels = stack
+            .hub()
             .declare_subscriber(keys.all_robots(RobotTopic::Wheels))
             .callback(move |s| {
                 if let Ok(m) = WheelCommandMsg::from_bytes(&s.payload().to_bytes()) {
@@ -87,7 +70,8 @@ impl Swarm {
             .wait()
             .unwrap();
         let b = bus.clone();
-        let actions = hub
+        let actions = stack
+            .hub()
             .declare_subscriber(keys.all_robots(RobotTopic::Action))
             .callback(move |s| {
                 if let Ok(m) = ActionMsg::from_bytes(&s.payload().to_bytes()) {
@@ -96,59 +80,11 @@ impl Swarm {
             })
             .wait()
             .unwrap();
-        let mut swarm = Self {
-            hub_endpoint,
-            low_latency,
-            hub,
+        Self {
+            stack,
             bus,
             _subscribers: vec![wheels, actions],
-            tokio: tokio::runtime::Runtime::new().unwrap(),
-            server: None,
-            repository: tempfile::tempdir().unwrap(),
-            stop: Arc::new(AtomicBool::new(false)),
-            runtimes: Vec::new(),
-            node: None,
-            metrics: metrics_rx,
-        };
-        swarm.start_server();
-        let task = TaskConfig::new(Task::Navigation, 3);
-        let mut node = SimNodeConfig::new(SWARM, task.clone(), swarm.peer());
-        node.seed = seed;
-        node.mode = StepMode::LockStep {
-            timeout: Duration::from_secs(2),
-        };
-        for robot in node.robots.clone() {
-            let mut config = RuntimeConfig::new(SWARM, &robot, task.clone(), swarm.peer());
-            config.action_deadline = Duration::from_millis(150);
-            config.sense_timeout = Duration::from_secs(3);
-            config.metrics_addr = Some("127.0.0.1:0".parse().unwrap());
-            let stop = swarm.stop.clone();
-            let metrics = metrics_tx.clone();
-            swarm.runtimes.push(std::thread::spawn(move || {
-                let mut runtime = Runtime::connect(config).unwrap();
-                let _ = metrics.send((robot.clone(), runtime.metrics_addr().unwrap()));
-                let mut adapter = SimAdapter::new(runtime.session(), SWARM, &robot).unwrap();
-                runtime.run(&mut adapter, &stop).unwrap()
-            }));
         }
-        let never = Arc::new(AtomicBool::new(false));
-        swarm.node = Some(std::thread::spawn(move || {
-            SimNode::run(node, &never).unwrap()
-        }));
-        swarm
-    }
-
-    fn start_server(&mut self) {
-        let mut config = ServerConfig::new(SWARM, self.repository.path().to_owned(), TOKEN);
-        config.initial_bundle = Some(bundle_dir());
-        config.admin_addr = "127.0.0.1:0".parse().unwrap();
-        config.zenoh = self.peer();
-        self.server = Some(self.tokio.block_on(PolicyServer::start(config)).unwrap());
-    }
-
-    fn kill_server(&mut self) {
-        let server = self.server.take().expect("a running server");
-        self.tokio.block_on(server.shutdown());
     }
 
     /// The highest tick any wheel command answered so far.
@@ -164,25 +100,21 @@ impl Swarm {
     }
 
     fn wait_for_tick(&self, tick: u64) {
-        let deadline = Instant::now() + Duration::from_secs(60);
-        while self.tick() < tick {
-            assert!(
-                Instant::now() < deadline,
-                "the swarm stalled before tick {tick}"
-            );
-            std::thread::sleep(Duration::from_millis(5));
-        }
+        assert!(
+            wait_until(Duration::from_secs(60), || self.tick() >= tick),
+            "the swarm stalled before tick {tick}"
+        );
     }
 
     /// Waits for the episode's end; the node's report and every runtime's.
     fn finish(mut self) -> (SimNodeReport, Vec<RuntimeReport>, Bus) {
-        let node = self.node.take().unwrap().join().unwrap();
-        self.stop.store(true, Ordering::Relaxed);
-        let reports = self.runtimes.drain(..).map(|r| r.join().unwrap()).collect();
-        if let Some(server) = self.server.take() {
-            self.tokio.block_on(server.shutdown());
-        }
-        std::thread::sleep(Duration::from_millis(100));
+        let node = self.stack.wait_world().unwrap();
+        let report = self.stack.shutdown().unwrap();
+        let reports = report
+            .robots
+            .into_iter()
+            .map(|o| o.result.unwrap())
+            .collect();
         let bus = std::mem::take(&mut *self.bus.lock().unwrap());
         (node, reports, bus)
     }
@@ -210,10 +142,10 @@ fn dead_policy_server(low_latency: bool) {
     let mut swarm = Swarm::start_with(3, low_latency);
     swarm.wait_for_tick(20);
     let killed_at = swarm.tick();
-    swarm.kill_server();
+    swarm.stack.stop_server();
     swarm.wait_for_tick(killed_at + 15);
     let restarted_at = swarm.tick();
-    swarm.start_server();
+    swarm.stack.restart_server().unwrap();
     let (node, reports, bus) = swarm.finish();
 
     // From two ticks after the kill until the restart, every wheel command is a stop.
@@ -252,9 +184,8 @@ fn a_hot_swap_mid_episode_loses_no_tick() {
     let files = hcswarm_bundle::read_bundle(&bundle_dir()).unwrap();
     let mut manifest = files.manifest.clone();
     manifest.version = "4".into();
-    let admin = swarm.server.as_ref().unwrap().admin_addr;
     let response = crate::upload_bundle(
-        &format!("http://{admin}"),
+        &swarm.stack.admin_url().unwrap(),
         TOKEN,
         &manifest,
         &files.files,
@@ -285,17 +216,17 @@ fn malformed_messages_are_dropped_and_counted_and_nobody_stops() {
     for topic in [RobotTopic::Action, RobotTopic::Percept, RobotTopic::Wheels] {
         let key = keys.robot("robot-1", topic).unwrap();
         swarm
-            .hub
+            .stack
+            .hub()
             .put(&key, b"\x93not a message".to_vec())
             .wait()
             .unwrap();
     }
     // Robot 1's Prometheus metrics count the two bad messages it got, while it drives.
-    let addresses: std::collections::HashMap<String, SocketAddr> =
-        (0..3).map(|_| swarm.metrics.recv().unwrap()).collect();
+    let metrics: SocketAddr = swarm.stack.metrics_addr("robot-1").unwrap();
     let injected_at = swarm.tick();
     swarm.wait_for_tick(injected_at + 5);
-    let text = reqwest::blocking::get(format!("http://{}/metrics", addresses["robot-1"]))
+    let text = reqwest::blocking::get(format!("http://{metrics}/metrics"))
         .unwrap()
         .text()
         .unwrap();

@@ -4,18 +4,14 @@
 //! swap the policy server's bundle from its own button.
 
 use fantoccini::{ClientBuilder, Locator};
-use hcswarm_adapters::{SimAdapter, SimNode, SimNodeConfig, StepMode};
 use hcswarm_core::Task;
-use hcswarm_policy_server::{PolicyServer, ServerConfig};
-use hcswarm_runtime::{Runtime, RuntimeConfig};
-use hcswarm_sim::TaskConfig;
-use hcswarm_transport::{ZenohEndpoints, free_loopback_port, open_session};
-use hcswarm_view::{AdminLink, View, ViewConfig};
+use hcswarm_stack::StackBuilder;
+use hcswarm_task::TaskConfig;
+use hcswarm_view::ViewConfig;
 use serde_json::Value;
+use std::io::{BufRead, BufReader};
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
-use std::sync::Arc;
-use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
 
 const SWARM: &str = "view";
@@ -25,7 +21,7 @@ fn models() -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).join("../models")
 }
 
-/// chromedriver on a free port, killed when dropped.
+/// chromedriver on a port of its choosing, killed when dropped.
 struct Driver {
     child: Child,
     url: String,
@@ -52,13 +48,25 @@ fn start_driver() -> (Driver, PathBuf) {
         .unwrap_or_else(|| panic!("no chromedriver on PATH: {missing}"));
     let browser = find_program(&["chromium", "chromium-browser", "google-chrome"])
         .unwrap_or_else(|| panic!("no chromium on PATH: {missing}"));
-    let port = free_loopback_port().unwrap();
-    let child = Command::new(driver)
-        .arg(format!("--port={port}"))
-        .stdout(Stdio::null())
+    // Port 0: chromedriver binds a free port itself and says which on its first line
+    // ("ChromeDriver was started successfully on port N.").
+    let mut child = Command::new(driver)
+        .arg("--port=0")
+        .stdout(Stdio::piped())
         .stderr(Stdio::null())
         .spawn()
         .expect("starting chromedriver");
+    let mut lines = BufReader::new(child.stdout.take().expect("piped")).lines();
+    let port: u16 = lines
+        .by_ref()
+        .map_while(Result::ok)
+        .find_map(|line| {
+            let (_, rest) = line.split_once("started successfully on port ")?;
+            rest.trim_end_matches('.').trim().parse().ok()
+        })
+        .expect("chromedriver names its port");
+    // Keep draining its output so it never blocks on a full pipe.
+    std::thread::spawn(move || lines.for_each(drop));
     let url = format!("http://127.0.0.1:{port}");
     // Ready when it answers its status.
     let deadline = Instant::now() + Duration::from_secs(20);
@@ -110,61 +118,22 @@ fn the_page_shows_the_swarm_driving_and_swaps_its_bundle() {
     let (driver, browser) = start_driver();
     let tokio = tokio::runtime::Runtime::new().unwrap();
 
-    // The swarm: a hub, the policy server with the MAPPO bundle (and the HC-MARL one in its
-    // repository), a real-time simulator node and three runtimes.
-    let port = free_loopback_port().unwrap();
-    let hub_endpoint = format!("tcp/127.0.0.1:{port}");
-    let hub = open_session(&ZenohEndpoints::new(
-        std::slice::from_ref(&hub_endpoint),
-        &[],
-    ))
-    .unwrap();
-    let peer = || {
-        ZenohEndpoints::new(
-            &["tcp/127.0.0.1:0".into()],
-            std::slice::from_ref(&hub_endpoint),
-        )
-    };
-    let repository = tempfile::tempdir().unwrap();
-    let mut server_config = ServerConfig::new(SWARM, repository.path().to_owned(), TOKEN);
-    server_config.initial_bundle = Some(models().join("mappo-navigation-3/3"));
-    server_config.admin_addr = "127.0.0.1:0".parse().unwrap();
-    server_config.zenoh = peer();
-    let server = tokio.block_on(PolicyServer::start(server_config)).unwrap();
-    let admin_url = format!("http://{}", server.admin_addr);
-    // The HC-MARL bundle into the repository, not active.
-    let hcmarl = hcswarm_bundle::read_bundle(&models().join("hcmarl-navigation-3/2")).unwrap();
-    let pushed = crate::upload_bundle(&admin_url, TOKEN, &hcmarl.manifest, &hcmarl.files, false);
-    assert!(pushed.status().is_success(), "{:?}", pushed.text());
-
+    // The swarm as `hcswarm demo --view` runs it: the policy server with the MAPPO bundle
+    // (and the HC-MARL one in its repository), a real-time simulator node, three runtimes
+    // and the view on a port of its own.
     let mut view_config = ViewConfig::new(SWARM);
     view_config.http = "127.0.0.1:0".parse().unwrap();
-    view_config.admin = Some(AdminLink {
-        url: admin_url.clone(),
-        token: Some(TOKEN.into()),
-    });
-    let view_session = open_session(&peer()).unwrap();
-    let view = tokio
-        .block_on(View::start(&view_session, view_config))
+    let stack = StackBuilder::new(SWARM, TaskConfig::new(Task::Navigation, 3))
+        .bundle(models().join("mappo-navigation-3/3"))
+        .upload(vec![models().join("hcmarl-navigation-3/2")])
+        .admin_token(TOKEN)
+        .real_time(true)
+        .episodes(None)
+        .view(view_config)
+        .start()
         .unwrap();
-
-    let task = TaskConfig::new(Task::Navigation, 3);
-    let mut node = SimNodeConfig::new(SWARM, task.clone(), peer());
-    node.mode = StepMode::RealTime;
-    node.episodes = None;
-    let stop = Arc::new(AtomicBool::new(false));
-    let mut runtimes = Vec::new();
-    for robot in node.robots.clone() {
-        let config = RuntimeConfig::new(SWARM, &robot, task.clone(), peer());
-        let stop = stop.clone();
-        runtimes.push(std::thread::spawn(move || {
-            let mut runtime = Runtime::connect(config).unwrap();
-            let mut adapter = SimAdapter::new(runtime.session(), SWARM, &robot).unwrap();
-            runtime.run(&mut adapter, &stop).unwrap()
-        }));
-    }
-    let node_stop = stop.clone();
-    let node = std::thread::spawn(move || SimNode::run(node, &node_stop).unwrap());
+    let view = stack.view().unwrap();
+    let server = stack.server().unwrap();
 
     // The token never reaches the page, whatever it asks for.
     for path in ["", "view.js", "api/state", "api/models"] {
@@ -217,6 +186,7 @@ fn the_page_shows_the_swarm_driving_and_swaps_its_bundle() {
                 (p.len() == 3).then_some((s["frames"].as_u64()?, p))
             })
             .await;
+            // The measurement window: how far the robots move in a second of drawing.
             tokio::time::sleep(Duration::from_secs(1)).await;
             let s = state(&client).await.ok_or("no page state")?;
             let second = (s["frames"].as_u64().unwrap_or(0), positions(&s["state"]));
@@ -263,8 +233,14 @@ fn the_page_shows_the_swarm_driving_and_swaps_its_bundle() {
             })
             .await;
             println!("HC-MARL answers carry {classes} consensus layers");
-            // The page with HC-MARL driving: classes per layer beside each robot.
-            tokio::time::sleep(Duration::from_secs(2)).await;
+            // The page with HC-MARL driving for a while (20 more frames): classes per layer
+            // beside each robot.
+            let drawn = state(&client).await.and_then(|s| s["frames"].as_u64()).unwrap_or(0);
+            eventually(Duration::from_secs(20), "20 more frames", || async {
+                let s = state(&client).await?;
+                (s["frames"].as_u64()? >= drawn + 20).then_some(())
+            })
+            .await;
             let png = client.screenshot().await.map_err(|e| e.to_string())?;
             std::fs::write(&screenshot, &png).map_err(|e| e.to_string())?;
             println!("screenshot: {}", screenshot.display());
@@ -297,13 +273,6 @@ fn the_page_shows_the_swarm_driving_and_swaps_its_bundle() {
         outcome
     });
 
-    stop.store(true, Ordering::Relaxed);
-    node.join().unwrap();
-    for r in runtimes {
-        r.join().unwrap();
-    }
-    tokio.block_on(view.shutdown());
-    tokio.block_on(server.shutdown());
-    drop(hub);
+    stack.shutdown().unwrap();
     result.unwrap();
 }

@@ -11,7 +11,7 @@ use crate::value_norm::ValueNorm;
 use burn::module::Module;
 use burn::optim::{ModuleOptimizer, OptimizerRecord};
 use burn::tensor::{Bytes, Device};
-use hcswarm_bundle::onnx::{Activation, Dense, Mlp};
+use hcswarm_bundle::onnx::{Activation, AttentionWeights, Dense, Mlp};
 use serde::{Deserialize, Serialize};
 use std::path::Path;
 
@@ -60,12 +60,25 @@ pub struct ConsensusWeights {
     pub students: Vec<MlpWeights>,
     pub teachers: Vec<MlpWeights>,
     pub centers: Vec<Vec<f32>>,
-    /// Class embedding, layer embedding, query, key, value and output projections.
+    /// Class embedding, layer embedding, query, key, value and output projections
+    /// (`AttentionWeights::into_tensors` order; six tensors, checked on load).
     pub attention: Vec<Vec<f32>>,
     #[serde(with = "serde_bytes")]
     pub student_optim: Vec<u8>,
     #[serde(with = "serde_bytes")]
     pub attention_optim: Vec<u8>,
+}
+
+impl ConsensusWeights {
+    /// The attention's weights (a loaded checkpoint holds six tensors).
+    pub fn attention_weights(&self) -> AttentionWeights {
+        let tensors: [Vec<f32>; 6] = self
+            .attention
+            .clone()
+            .try_into()
+            .expect("six tensors, checked on load");
+        AttentionWeights::from_tensors(tensors)
+    }
 }
 
 /// An MLP's weights in the bundle layout (`[inputs, outputs]` row-major per layer).
@@ -170,7 +183,7 @@ impl Checkpoint {
                         .collect(),
                     teachers: c.teachers.iter().map(MlpWeights::from_mlp).collect(),
                     centers: c.centers.clone(),
-                    attention: c.attention().values().to_vec(),
+                    attention: c.attention().values().into_tensors().to_vec(),
                     student_optim: encode(&c.student_optim)?,
                     attention_optim: encode(&c.attention_optim)?,
                 })
@@ -307,14 +320,6 @@ impl Checkpoint {
     pub fn consensus_net(&self) -> Option<hcswarm_bundle::onnx::ConsensusNet> {
         let k = self.consensus.as_ref()?;
         let c = &self.config.consensus;
-        let [
-            class_embedding,
-            layer_embedding,
-            w_query,
-            w_key,
-            w_value,
-            w_out,
-        ]: [Vec<f32>; 6] = k.attention.clone().try_into().expect("checked on load");
         Some(hcswarm_bundle::onnx::ConsensusNet {
             obs_dim: self.actor.sizes[0] - c.size,
             spec: c.spec(),
@@ -324,12 +329,7 @@ impl Checkpoint {
                 .iter()
                 .map(|w| w.to_mlp().expect("checked on load"))
                 .collect(),
-            class_embedding,
-            layer_embedding,
-            w_query,
-            w_key,
-            w_value,
-            w_out,
+            attention: k.attention_weights(),
         })
     }
 
@@ -343,7 +343,7 @@ impl Checkpoint {
                 .map(|w| w.to_mlp().expect("checked on load"))
                 .collect::<Vec<_>>()
         };
-        let attention: [Vec<f32>; 6] = k.attention.clone().try_into().expect("checked on load");
+        let attention = k.attention_weights();
         let adam = || burn::optim::AdamConfig::new().init();
         Ok(Some(Consensus::from_parts(
             &self.config.consensus,

@@ -83,7 +83,7 @@ pub struct TrainConfig {
     /// Episode limit in control steps (0: the task's default, 1000).
     pub episode_limit: u32,
     /// Pass every action through each robot's safety filter during training, as robots
-    /// run on the floor (slower; see docs/training.md for the cost).
+    /// run on the floor (slower; see docs/results/REPORT.md, "Trainer", for the cost).
     pub safety_in_loop: bool,
     /// Make the task's progress term exactly potential-based for `gamma`
     /// (`progress_discount = gamma`) instead of the task's default (docs/tasks.md).
@@ -238,7 +238,8 @@ pub struct ConsensusConfig {
     /// The attention's output projection starts at zero, so `c_att` starts at 0 for every
     /// class tuple and the actor and critic begin as the constant-consensus network; the
     /// consensus enters only as the PPO loss finds it useful. On by default (chosen on the
-    /// probe seeds, docs/training.md); off: an orthogonal start.
+    /// probe seeds, docs/results/training-notebook.md, "The probes on the seed that fails: the
+    /// controls, the zero start, a cheaper builder pass"); off: an orthogonal start.
     pub zero_output: bool,
 }
 

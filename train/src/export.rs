@@ -5,7 +5,6 @@
 use crate::TrainError;
 use crate::checkpoint::Checkpoint;
 use crate::config::task_config;
-use crate::eval::EvalReport;
 use hcswarm_bundle::onnx::{OPSET, actor_onnx, consensus_onnx};
 use hcswarm_bundle::{
     ACTION_MEANING, ActionSpec, FORMAT_VERSION, Manifest, ObservationSpec, TrainingRecord,
@@ -13,6 +12,7 @@ use hcswarm_bundle::{
 };
 use hcswarm_core::{OBSERVATION_LAYOUT_VERSION, observation_size};
 use hcswarm_sim::BatchedEnv;
+use hcswarm_sim::EvalReport;
 use std::collections::BTreeMap;
 use std::path::Path;
 

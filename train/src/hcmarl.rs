@@ -18,7 +18,7 @@ use burn::module::{Module, Param};
 use burn::optim::{AdamConfig, GradientsParams, ModuleOptimizer};
 use burn::tensor::activation::{log_softmax, softmax};
 use burn::tensor::{Device, Tensor, TensorData};
-use hcswarm_bundle::onnx::{Activation, Mlp};
+use hcswarm_bundle::onnx::{Activation, AttentionWeights, Mlp};
 use rand::Rng;
 use rand::seq::SliceRandom;
 use rand_chacha::ChaCha8Rng;
@@ -65,18 +65,27 @@ impl Attention {
         if config.zero_output {
             o.iter_mut().for_each(|w| *w = 0.0);
         }
-        Self::from_values(
-            &[class_embedding, layer_embedding, q, kk, v, o],
-            config,
-            device,
-        )
+        let weights = AttentionWeights {
+            class_embedding,
+            layer_embedding,
+            w_query: q,
+            w_key: kk,
+            w_value: v,
+            w_out: o,
+        };
+        Self::from_values(&weights, config, device)
     }
 
-    /// From `[class_embedding, layer_embedding, w_query, w_key, w_value, w_out]`, row-major.
-    pub fn from_values(values: &[Vec<f32>; 6], config: &ConsensusConfig, device: &Device) -> Self {
+    /// From the weights, row-major (a checkpoint's, or a fresh draw).
+    pub fn from_values(
+        values: &AttentionWeights,
+        config: &ConsensusConfig,
+        device: &Device,
+    ) -> Self {
         let (k, l, c) = (config.classes, config.layers, config.size);
         let shapes = [[k, c], [l, c], [c, c], [c, c], [c, c], [c, c]];
-        let mut params = values
+        let tensors = values.clone().into_tensors();
+        let mut params = tensors
             .iter()
             .zip(shapes)
             .enumerate()
@@ -99,16 +108,16 @@ impl Attention {
         }
     }
 
-    /// The six tensors, row-major, in [`Attention::from_values`] order.
-    pub fn values(&self) -> [Vec<f32>; 6] {
-        [
-            to_vec(self.class_embedding.val()),
-            to_vec(self.layer_embedding.val()),
-            to_vec(self.w_query.val()),
-            to_vec(self.w_key.val()),
-            to_vec(self.w_value.val()),
-            to_vec(self.w_out.val()),
-        ]
+    /// The weights, row-major.
+    pub fn values(&self) -> AttentionWeights {
+        AttentionWeights {
+            class_embedding: to_vec(self.class_embedding.val()),
+            layer_embedding: to_vec(self.layer_embedding.val()),
+            w_query: to_vec(self.w_query.val()),
+            w_key: to_vec(self.w_key.val()),
+            w_value: to_vec(self.w_value.val()),
+            w_out: to_vec(self.w_out.val()),
+        }
     }
 
     /// `c_att` `[rows, C]` of `classes` `[rows, L]`. `c_att` depends on the class tuple only,
@@ -248,7 +257,7 @@ impl Consensus {
         students: &[Mlp],
         teachers: Vec<Mlp>,
         centers: Vec<Vec<f32>>,
-        attention: &[Vec<f32>; 6],
+        attention: &AttentionWeights,
         student_optim: ModuleOptimizer,
         attention_optim: ModuleOptimizer,
         device: &Device,
@@ -738,12 +747,18 @@ mod tests {
         let b = Consensus::new(&zero, 5, &mut crate::nets::init_rng(3), &device);
         let (va, vb) = (a.attention().values(), b.attention().values());
         assert_eq!(
-            va[..5],
-            vb[..5],
+            AttentionWeights {
+                w_out: Vec::new(),
+                ..va.clone()
+            },
+            AttentionWeights {
+                w_out: Vec::new(),
+                ..vb.clone()
+            },
             "embeddings and q/k/v as the orthogonal start"
         );
-        assert!(va[5].iter().any(|&w| w != 0.0));
-        assert!(vb[5].iter().all(|&w| w == 0.0));
+        assert!(va.w_out.iter().any(|&w| w != 0.0));
+        assert!(vb.w_out.iter().all(|&w| w == 0.0));
         // Every class tuple of K = 4, L = 3.
         let tuples: Vec<u8> = (0..64u8).flat_map(|t| [t % 4, t / 4 % 4, t / 16]).collect();
         let c_att = to_vec(b.attention().forward_classes(&tuples, 4, &device));

@@ -155,7 +155,8 @@ impl MlpNet {
 /// action range. Sampled actions are clipped to [-1, 1], so a wider Gaussian acts almost the
 /// same (bang-bang noise) while the entropy bonus keeps paying for it: without the cap, a task
 /// whose returns barely depend on the policy (Predator-Prey before its first captures) drove
-/// the standard deviation past 15 and the policy into noise (docs/training.md).
+/// the standard deviation past 15 and the policy into noise (docs/results/training-notebook.md,
+/// "The action noise and the progress term").
 pub const LOG_STD_MAX: f32 = 0.0;
 
 /// The shared actor: a diagonal Gaussian whose mean is the tanh-squashed MLP output (the

@@ -7,11 +7,12 @@ use crate::TrainError;
 use crate::checkpoint::{CHECKPOINT_FILE, Checkpoint, io_error};
 use crate::config::TrainConfig;
 use crate::config::task_config;
-use crate::eval::{CheckpointPolicy, EvalReport, evaluate};
+use crate::eval::CheckpointPolicy;
 use crate::export::{BundleId, export_bundle};
 use crate::plot::{Curve, plot_learning_curves};
 use crate::trainer::{Trainer, UpdateMetrics};
 use burn::tensor::Device;
+use hcswarm_sim::{EvalReport, evaluate};
 use std::io::Write;
 use std::path::{Path, PathBuf};
 

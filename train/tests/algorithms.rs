@@ -5,9 +5,10 @@
 use burn::tensor::Device;
 use hcswarm_core::{ObservationHistory, Task};
 use hcswarm_sim::BatchedEnv;
+use hcswarm_sim::evaluate;
 use hcswarm_train::checkpoint::Checkpoint;
 use hcswarm_train::config::Algorithm;
-use hcswarm_train::eval::{CheckpointPolicy, evaluate};
+use hcswarm_train::eval::CheckpointPolicy;
 use hcswarm_train::run::train;
 use hcswarm_train::{ConsensusConfig, TrainConfig, Trainer, task_config};
 use rand::{Rng, SeedableRng};
@@ -318,8 +319,9 @@ fn consensus_uses_several_classes_agreeing_above_chance() {
         (trainer, last.unwrap())
     };
     // Agreement starts at chance and rises as the builders learn (0.39 against 0.32 by chance
-    // after 60 updates in the Rendezvous-3 runs of docs/training.md, 0.69 against 0.31 at 2M
-    // steps); the margin asked here leaves room for another machine's floating point.
+    // after 60 updates in the Rendezvous-3 runs of docs/results/training-notebook.md, "The first
+    // comparison: MAPPO, HAPPO and HC-MARL", 0.69 against 0.31 at 2M steps); the margin asked
+    // here leaves room for another machine's floating point.
     let (_, m) = run(4, 60);
     eprintln!("K = 4: {:?}", m.layers);
     assert!(m.classes_used > 1.0, "collapsed: {:?}", m.layers);

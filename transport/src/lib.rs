@@ -5,6 +5,9 @@
 //! and demos only ever talk over loopback; [`ZenohEndpoints::low_latency`] switches on
 //! Zenoh's low-latency unicast transport (QoS off), which every peer of a swarm must then use.
 //!
+//! [`loopback`] opens the sessions of a swarm on one host (tests, the demo, benchmarks): a
+//! hub on a port the OS picks, read back, and peers that join it.
+//!
 //! [`ZenohSecurity`] locks a session down (mutual TLS, user-password, an access-control list,
 //! a message-size cap; [`security`]); [`pki`] makes a swarm's test certificate authority.
 //!
@@ -13,6 +16,7 @@
 //! peers opened one at the same instant each kept the other's and refused its own, so both
 //! links closed and the pair stayed unconnected (gossip does not retry).
 
+pub mod loopback;
 pub mod pki;
 pub mod security;
 
@@ -93,11 +97,23 @@ pub fn express_for(robots: usize) -> bool {
 /// microseconds, before the message is dropped.
 pub const DROP_WAIT_US: u64 = 5_000;
 
+/// Longest a peer's `open` waits for the mesh it joins, in milliseconds ([`zenoh_config`]).
+pub const PEER_START_DELAY_MS: u64 = 3_000;
+
 /// A Zenoh configuration for `endpoints`.
 pub fn zenoh_config(endpoints: &ZenohEndpoints) -> zenoh::Result<zenoh::Config> {
     let mut config = zenoh::Config::default();
     match endpoints.mode {
-        SessionMode::Peer => config.insert_json5("mode", "\"peer\"")?,
+        SessionMode::Peer => {
+            config.insert_json5("mode", "\"peer\"")?;
+            // A peer's `open` returns once it has connected to every peer it was given or
+            // learnt of by gossip and exchanged declarations, or after this delay with a
+            // warning (Zenoh's default is 500 ms, which a swarm of sessions opening at once
+            // on a busy 2-core host overran: the demo warned twice). It returns as soon as
+            // the mesh is complete, so a longer bound costs only a peer whose hub is not
+            // up yet, which waits this long once.
+            config.insert_json5("scouting/delay", &PEER_START_DELAY_MS.to_string())?;
+        }
         SessionMode::Client => {
             if !endpoints.listen.is_empty() {
                 return Err((format!(
@@ -172,11 +188,4 @@ pub fn now_ns() -> u64 {
         .duration_since(std::time::UNIX_EPOCH)
         .map(|d| d.as_nanos() as u64)
         .unwrap_or(0)
-}
-
-/// A free TCP port on 127.0.0.1, for tests and examples that need a known Zenoh endpoint.
-pub fn free_loopback_port() -> std::io::Result<u16> {
-    Ok(std::net::TcpListener::bind("127.0.0.1:0")?
-        .local_addr()?
-        .port())
 }

@@ -1,7 +1,8 @@
 //! Real Zenoh sessions on loopback: peers that only know a hub find each other by gossip and
 //! end up fully connected, on both transports.
 
-use hcswarm_transport::{ZenohEndpoints, free_loopback_port, open_session};
+use hcswarm_transport::loopback::{open_hub, peer_of};
+use hcswarm_transport::open_session;
 use std::collections::HashSet;
 use std::sync::Mutex;
 use std::time::{Duration, Instant};
@@ -10,11 +11,8 @@ use zenoh::Wait;
 /// Opens a hub and `peers` sessions connecting to it, all at once; returns after every
 /// peer is connected to every other session, or panics naming the ones that are not.
 fn full_mesh(peers: usize, low_latency: bool) {
-    let hub_endpoint = format!("tcp/127.0.0.1:{}", free_loopback_port().unwrap());
-    let mut hub = ZenohEndpoints::new(std::slice::from_ref(&hub_endpoint), &[]);
-    hub.low_latency = low_latency;
-    let hub = open_session(&hub).unwrap();
-    let mut peer = ZenohEndpoints::new(&["tcp/127.0.0.1:0".into()], &[hub_endpoint]);
+    let (hub, hub_endpoint) = open_hub(low_latency).unwrap();
+    let mut peer = peer_of(&hub_endpoint);
     peer.low_latency = low_latency;
     let sessions: Vec<zenoh::Session> = std::thread::scope(|scope| {
         let opening: Vec<_> = (0..peers)

@@ -2,17 +2,17 @@
 //! on loopback: clients of two swarms meet at it, every message of a swarm reaches that
 //! swarm's subscribers through the router, and no message crosses to the other swarm.
 
-use hcswarm_transport::{SessionMode, ZenohEndpoints, free_loopback_port, open_session};
+use hcswarm_transport::loopback::{ANY_LOOPBACK_PORT, open_listening};
+use hcswarm_transport::{SessionMode, ZenohEndpoints, open_session};
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 use zenoh::Wait;
 
 #[test]
 fn two_swarms_on_one_router_do_not_see_each_other() {
-    let endpoint = format!("tcp/127.0.0.1:{}", free_loopback_port().unwrap());
-    let mut router = ZenohEndpoints::new(std::slice::from_ref(&endpoint), &[]);
+    let mut router = ZenohEndpoints::new(&[ANY_LOOPBACK_PORT.to_owned()], &[]);
     router.mode = SessionMode::Router;
-    let router = open_session(&router).unwrap();
+    let (router, endpoint) = open_listening(&router).unwrap();
     let mut client = ZenohEndpoints::new(&[], std::slice::from_ref(&endpoint));
     client.mode = SessionMode::Client;
     let received: Arc<Mutex<Vec<(String, String)>>> = Arc::default();
@@ -36,7 +36,9 @@ fn two_swarms_on_one_router_do_not_see_each_other() {
     }
     let publisher = open_session(&client).unwrap();
     let deadline = Instant::now() + Duration::from_secs(10);
-    // Until both subscriptions have reached the router, puts may go nowhere: repeat.
+    // Until both subscriptions have reached the router, puts may go nowhere: repeat, every
+    // 50 ms, until each swarm has heard one (the sleep paces the retries; the loop ends on
+    // what arrived, not on time).
     while {
         let got = received.lock().unwrap();
         !(got.iter().any(|(s, _)| s == "alpha") && got.iter().any(|(s, _)| s == "beta"))

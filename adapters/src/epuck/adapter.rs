@@ -4,10 +4,9 @@
 use super::link::{EpuckLink, LinkConfig};
 use super::protocol::Command;
 use crate::mocap::{BodyMap, FreshnessRules, PREY_BODY, PoseBoard, PoseCounts};
-use crate::sim_node::default_robot_ids;
 use crate::{AdapterError, BodyKind, RobotAdapter, Sensed, SensedBody};
 use hcswarm_core::{Percept, TargetPercept, WheelSpeeds};
-use hcswarm_sim::{Scene, TaskConfig, Tracked};
+use hcswarm_task::{Scene, TaskConfig, Tracked, default_robot_ids};
 use hcswarm_transport::now_ns;
 use serde::{Deserialize, Serialize};
 use std::collections::HashSet;

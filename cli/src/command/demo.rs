@@ -3,9 +3,11 @@
 //! By default the whole stack runs, on loopback, in this process: the simulator node
 //! (lock-step, or real time with `--real-time`), a policy server serving the bundled model
 //! for the task, and one runtime per robot with its own safety filter, each with its own
-//! Zenoh session (a team of more than 10 shares one, as `hcswarm runtime --robots` does). It prints each episode and a summary (steps to complete, collisions,
-//! filter interventions, per-stage latency), writes a GIF, a trajectory SVG and a PNG of the
-//! first episode, and exits non-zero with the reason when an episode was not completed.
+//! Zenoh session (a team of more than 10 shares one, as `hcswarm runtime --robots` does),
+//! composed by `hcswarm_stack`. It prints each episode and a summary (steps to complete,
+//! collisions, filter interventions, per-stage latency), writes a GIF, a trajectory SVG and a
+//! PNG of the first episode, and exits non-zero with the reason when an episode was not
+//! completed.
 //!
 //! `--in-process` keeps the single-process run: the scripted local policy through each
 //! robot's filter on every task, no Zenoh.
@@ -13,23 +15,15 @@
 use super::sim::{BuiltinPolicy, TABLE_HEADER, evaluate, table_row, write_pictures};
 use anyhow::{Context, Result, bail};
 use clap::Args;
-use hcswarm_adapters::{SimAdapter, SimNode, SimNodeConfig, StepMode, default_robot_ids};
-use hcswarm_core::{
-    EpisodeMsg, RobotTopic, SimStateMsg, StageLatency, StatusMsg, SwarmKeys, Task, WireMessage,
-};
-use hcswarm_policy_server::{DropReason, PolicyServer, ServerConfig};
-use hcswarm_runtime::RuntimeConfig;
+use hcswarm_core::{EpisodeMsg, SimStateMsg, StageLatency, Task};
 use hcswarm_sim::{Env, Frame, Recording, TaskConfig};
-use hcswarm_transport::{ZenohEndpoints, free_loopback_port, open_session};
+use hcswarm_sim_node::SimNodeReport;
+use hcswarm_stack::{StackBuilder, StackReport};
+use hcswarm_view::ViewConfig;
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
-use std::sync::atomic::{AtomicBool, Ordering};
-use std::sync::{Arc, Mutex};
-use std::time::{Duration, Instant};
-use zenoh::Wait;
-
-/// Teams up to this size get a Zenoh session per robot; larger ones share one.
-const SESSION_PER_ROBOT_UP_TO: usize = 10;
+use std::sync::atomic::Ordering;
+use std::time::Duration;
 
 #[derive(Args, Debug)]
 pub struct DemoArgs {
@@ -161,16 +155,9 @@ fn pick_bundle(args: &DemoArgs) -> Result<PathBuf> {
     )
 }
 
-/// Statuses and states the demo watches on the bus.
-#[derive(Default)]
-struct Watch {
-    statuses: BTreeMap<String, StatusMsg>,
-    /// The first episode's states.
-    frames: Vec<SimStateMsg>,
-    episodes: Vec<EpisodeMsg>,
-}
-
-fn run_stack(args: &DemoArgs) -> Result<()> {
+/// The bundle to serve, its manifest, and the task for the team it is served to (by
+/// default as the bundle was trained, 3 robots where it does not say).
+fn served(args: &DemoArgs) -> Result<(PathBuf, hcswarm_bundle::Manifest, TaskConfig)> {
     let bundle = pick_bundle(args)?;
     let manifest = hcswarm_bundle::read_bundle(&bundle)
         .with_context(|| format!("reading bundle {}", bundle.display()))?
@@ -194,251 +181,82 @@ fn run_stack(args: &DemoArgs) -> Result<()> {
         })
         .unwrap_or(3);
     let task = TaskConfig::new(args.task, agents);
-    // Refused once, here, rather than by every runtime and the node.
+    // Refused once, here, with the flags' words.
     task.validate()
         .with_context(|| format!("{agents} robots on {}", args.task))?;
-    let swarm = "demo";
-    let port = free_loopback_port().context("finding a free loopback port")?;
-    let hub = format!("tcp/127.0.0.1:{port}");
-    // Every session listens on a port of its own too: peers learn of each other through the
-    // hub (gossip) and connect directly, as peers do not forward for one another.
-    let client =
-        || ZenohEndpoints::new(&["tcp/127.0.0.1:0".to_owned()], std::slice::from_ref(&hub));
-    println!(
-        "hcswarm demo: {agents} robots on {}, bundle {}/{} served over Zenoh on {hub}, one runtime and safety filter per robot, {}",
-        args.task,
-        manifest.name,
-        manifest.version,
-        if args.real_time {
-            "real time"
-        } else {
-            "lock-step"
-        }
-    );
+    Ok((bundle, manifest, task))
+}
 
-    // The policy server listens; everything else connects to it.
-    let repository = tempfile::tempdir().context("creating the policy repository")?;
-    let mut server_config = ServerConfig::new(swarm, repository.path().to_owned(), "demo");
-    server_config.initial_bundle = Some(bundle.clone());
-    server_config.admin_addr = "127.0.0.1:0".parse().expect("an address");
-    server_config.zenoh = ZenohEndpoints::new(std::slice::from_ref(&hub), &[]);
-    // Lock-step runs repeat themselves: a robot's answer must not depend on which robots
-    // shared its batch (the last bit of a batched plan's arithmetic can).
-    server_config.reproducible = !args.real_time;
-    let tokio = tokio::runtime::Runtime::new().context("starting the async runtime")?;
-    let server = tokio
-        .block_on(PolicyServer::start(server_config))
-        .context("starting the policy server")?;
-    let admin_url = format!("http://{}", server.admin_addr);
-
-    // Watch statuses, states and episode ends.
-    let watch = Arc::new(Mutex::new(Watch::default()));
-    let observer = open_session(&client()).map_err(|e| anyhow::anyhow!("zenoh: {e}"))?;
-    let keys = SwarmKeys::new(swarm)?;
-    let w = watch.clone();
-    let _statuses = observer
-        .declare_subscriber(keys.all_robots(RobotTopic::Status))
-        .callback(move |s| {
-            if let Ok(msg) = StatusMsg::from_bytes(&s.payload().to_bytes()) {
-                w.lock().unwrap().statuses.insert(msg.robot.clone(), msg);
-            }
-        })
-        .wait()
-        .map_err(|e| anyhow::anyhow!("zenoh: {e}"))?;
-    let w = watch.clone();
-    let _states = observer
-        .declare_subscriber(keys.sim("state")?)
-        .callback(move |s| {
-            if let Ok(msg) = SimStateMsg::from_bytes(&s.payload().to_bytes())
-                && msg.episode == 0
-            {
-                w.lock().unwrap().frames.push(msg);
-            }
-        })
-        .wait()
-        .map_err(|e| anyhow::anyhow!("zenoh: {e}"))?;
-    let w = watch.clone();
-    let _episodes = observer
-        .declare_subscriber(keys.sim("episode")?)
-        .callback(move |s| {
-            if let Ok(msg) = EpisodeMsg::from_bytes(&s.payload().to_bytes()) {
-                println!(
-                    "episode {}: {} in {} steps, {} collisions, {} late ticks",
-                    msg.episode,
-                    if msg.success {
-                        "completed"
-                    } else {
-                        "NOT completed"
-                    },
-                    msg.steps,
-                    msg.collisions,
-                    msg.late_ticks
-                );
-                w.lock().unwrap().episodes.push(msg);
-            }
-        })
-        .wait()
-        .map_err(|e| anyhow::anyhow!("zenoh: {e}"))?;
-
-    let recorder = match &args.record {
-        Some(path) => Some(
-            hcswarm_record::Recorder::start(&observer, swarm, path)
-                .with_context(|| format!("recording into {}", path.display()))?,
-        ),
-        None => None,
-    };
+fn run_stack(args: &DemoArgs) -> Result<()> {
+    let (bundle, manifest, task) = served(args)?;
+    let agents = task.n_agents;
     let episodes = match (args.episodes, args.view) {
         (Some(n), _) => Some(n as u64),
         (None, true) => None,
         (None, false) => Some(1),
     };
     let signals = args.view.then(super::stop_on_signals);
-    let view = if args.view {
+    let mut builder = StackBuilder::new("demo", task.clone())
+        .bundle(&bundle)
+        .admin_token("demo")
+        .real_time(args.real_time)
+        .seed(args.seed)
+        .episodes(episodes)
+        .keep_first_episode(true)
+        .on_episode(print_episode);
+    if let Some(ms) = args.action_deadline_ms {
+        builder = builder.action_deadline(Duration::from_millis(ms));
+    }
+    if let Some(path) = &args.record {
+        builder = builder.record(path);
+    }
+    if let Some(signals) = &signals {
         // The page can swap between every bundled model of the task.
-        let http = reqwest::blocking::Client::new();
-        for dir in other_bundles(args, &bundle, agents) {
-            let pushed = super::models::push_request(&http, &admin_url, "demo", &dir, false)?
-                .send()
-                .with_context(|| format!("uploading {}", dir.display()))?;
-            if !pushed.status().is_success() {
-                eprintln!(
-                    "the policy server refused {}: {}",
-                    dir.display(),
-                    pushed.text().unwrap_or_default()
-                );
-            }
+        let mut view = ViewConfig::new("demo");
+        view.http = args.view_http;
+        builder = builder
+            .upload(other_bundles(args, &bundle, agents))
+            .view(view)
+            .world_stop(signals.clone());
+    }
+    let mut stack = builder.start().context("starting the swarm")?;
+    println!(
+        "hcswarm demo: {agents} robots on {}, bundle {}/{} served over Zenoh on {}, one runtime and safety filter per robot, {}",
+        args.task,
+        manifest.name,
+        manifest.version,
+        stack.hub_endpoint(),
+        if args.real_time {
+            "real time"
+        } else {
+            "lock-step"
         }
-        let mut config = hcswarm_view::ViewConfig::new(swarm);
-        config.http = args.view_http;
-        config.admin = Some(hcswarm_view::AdminLink {
-            url: admin_url.clone(),
-            token: Some("demo".to_owned()),
-        });
-        config.scene = Some(super::view::scene_of(&task, default_robot_ids(agents))?);
-        let view = tokio
-            .block_on(hcswarm_view::View::start(&observer, config))
-            .context("starting the view")?;
-        println!("{}", view.url());
+    );
+    if let Some(url) = stack.view_url() {
+        println!("{url}");
         println!(
-            "the live view is at {} ({}; SIGINT to stop)",
-            view.url(),
+            "the live view is at {url} ({}; SIGINT to stop)",
             match episodes {
                 Some(n) => format!("{n} episodes, then the page stays up"),
                 None => "episodes until interrupted".to_owned(),
             }
         );
-        Some(view)
-    } else {
-        None
-    };
-
-    // One runtime per robot, each with its own session up to 10 robots (see below).
-    let node_config = {
-        let mut c = SimNodeConfig::new(swarm, task.clone(), client());
-        c.seed = args.seed;
-        c.episodes = episodes;
-        c.mode = if args.real_time {
-            StepMode::RealTime
-        } else {
-            StepMode::LockStep {
-                timeout: Duration::from_secs(2),
-            }
-        };
-        c
-    };
-    let stop = Arc::new(AtomicBool::new(false));
-    let configs: Vec<RuntimeConfig> = node_config
-        .robots
-        .iter()
-        .map(|robot| {
-            let mut config = RuntimeConfig::new(swarm, robot, task.clone(), client());
-            let default_deadline = if args.real_time { 50 } else { 1000 };
-            config.action_deadline =
-                Duration::from_millis(args.action_deadline_ms.unwrap_or(default_deadline));
-            if !args.real_time {
-                // Lock-step: percepts come when the node steps, which waits for every robot.
-                config.sense_timeout = Duration::from_secs(3);
-            }
-            config
-        })
-        .collect();
-    // Up to SESSION_PER_ROBOT_UP_TO robots each get a Zenoh session of their own, as one
-    // process per robot has; a larger team shares one, as `hcswarm runtime --robots` does (a
-    // mesh of a thousand peers would cost a connection per pair).
-    let sessions: Vec<zenoh::Session> = if agents <= SESSION_PER_ROBOT_UP_TO {
-        configs
-            .iter()
-            .map(|_| open_session(&client()))
-            .collect::<Result<_, _>>()
-    } else {
-        open_session(&client()).map(|s| vec![s])
     }
-    .map_err(|e| anyhow::anyhow!("zenoh: {e}"))?;
-    let fleets: Vec<Vec<RuntimeConfig>> = if sessions.len() == 1 {
-        vec![configs]
-    } else {
-        configs.into_iter().map(|c| vec![c]).collect()
-    };
-    let mut runtimes = Vec::new();
-    for (session, configs) in sessions.into_iter().zip(fleets) {
-        let stop = stop.clone();
-        runtimes.push(std::thread::spawn(move || {
-            let adapter = |session: &zenoh::Session, config: &RuntimeConfig| {
-                SimAdapter::with_express(session, swarm, &config.robot, config.express)
-                    .map(|a| Box::new(a) as Box<dyn hcswarm_adapters::RobotAdapter>)
-                    .map_err(|e| e.to_string())
-            };
-            hcswarm_runtime::run_fleet(&session, configs, adapter, &stop)
-        }));
-    }
-    let started = Instant::now();
-    let node_stop = signals.clone().unwrap_or_default();
-    let node = SimNode::run(node_config, &node_stop);
-    let wall = started.elapsed();
-    if let (Some(view), Some(signals), Some(_)) = (&view, &signals, episodes) {
-        println!(
-            "the episodes are done; the view stays at {} until SIGINT",
-            view.url()
-        );
+    let node = stack.wait_world();
+    if let (Some(url), Some(signals), Some(_)) = (stack.view_url(), &signals, episodes) {
+        println!("the episodes are done; the view stays at {url} until SIGINT");
         while !signals.load(Ordering::Relaxed) {
             std::thread::sleep(Duration::from_millis(100));
         }
     }
-    stop.store(true, Ordering::Relaxed);
-    let mut reports = Vec::new();
-    for r in runtimes {
-        for outcome in r.join().unwrap_or_default() {
-            match outcome.result {
-                Ok(report) => reports.push(report),
-                Err(e) => eprintln!("{}'s runtime failed: {e}", outcome.robot),
-            }
+    let report = stack.shutdown()?;
+    let node = node.context("running the simulator node")?;
+    for outcome in &report.robots {
+        if let Err(e) = &outcome.result {
+            eprintln!("{}'s runtime failed: {e}", outcome.robot);
         }
     }
-    // Where every robot-tick's messages went: a stopped tick is an observation the server
-    // never got, one it dropped (by reason), or an answer that never came back in time.
-    let messages = MessageAccount {
-        observations_sent: reports.iter().map(|r| r.ticks).sum(),
-        received: server.metrics().observations.get(),
-        dropped: DropReason::ALL
-            .iter()
-            .map(|&r| (r.label(), server.metrics().dropped(r)))
-            .filter(|&(_, n)| n > 0)
-            .collect(),
-        answered: server.metrics().actions.get(),
-        late_answers: reports.iter().map(|r| r.late_actions).sum(),
-    };
-    tokio.block_on(server.shutdown());
-    if let Some(view) = view {
-        tokio.block_on(view.shutdown());
-    }
-    let node = node.context("running the simulator node")?;
-
-    // Let the last statuses and states arrive.
-    std::thread::sleep(Duration::from_millis(200));
-    if let (Some(recorder), Some(path)) = (recorder, &args.record) {
-        let summary = recorder
-            .finish()
-            .with_context(|| format!("closing the recording {}", path.display()))?;
+    if let (Some(summary), Some(path)) = (&report.recording, &args.record) {
         println!(
             "recorded {} messages on {} channels into {}",
             summary.messages,
@@ -446,10 +264,41 @@ fn run_stack(args: &DemoArgs) -> Result<()> {
             path.display()
         );
     }
-    let watch = watch.lock().unwrap();
-    let ticks: u64 = reports.iter().map(|r| r.ticks).sum();
-    let interventions: u64 = reports.iter().map(|r| r.interventions).sum();
-    let stopped: u64 = reports.iter().map(|r| r.stopped_ticks).sum();
+    print_summary(&report, &node);
+    write_outputs(args, &task, &manifest, &report, &node)?;
+    if let Some(wanted) = episodes
+        && (node.episodes.len() as u64) < wanted
+    {
+        bail!("only {} of {wanted} episodes ran", node.episodes.len());
+    }
+    let completed = node.episodes.iter().filter(|e| e.success).count();
+    if completed < node.episodes.len() {
+        bail!(
+            "{} of {} episodes were not completed within the episode limit",
+            node.episodes.len() - completed,
+            node.episodes.len()
+        );
+    }
+    Ok(())
+}
+
+fn print_episode(msg: &EpisodeMsg) {
+    println!(
+        "episode {}: {} in {} steps, {} collisions, {} late ticks",
+        msg.episode,
+        if msg.success {
+            "completed"
+        } else {
+            "NOT completed"
+        },
+        msg.steps,
+        msg.collisions,
+        msg.late_ticks
+    );
+}
+
+/// The table of the run, the message accounting and every robot's per-stage latency.
+fn print_summary(report: &StackReport, node: &SimNodeReport) {
     println!();
     println!(
         "| episodes | completed | steps to complete (mean) | collisions | late ticks | robot-ticks | filter interventions | stopped robot-ticks | wall time |"
@@ -464,16 +313,21 @@ fn run_stack(args: &DemoArgs) -> Result<()> {
     };
     let collisions: u32 = node.episodes.iter().map(|e| e.collisions).sum();
     println!(
-        "| {} | {completed} | {mean_steps} | {collisions} | {} | {ticks} | {interventions} | {stopped} | {:.1} s |",
+        "| {} | {completed} | {mean_steps} | {collisions} | {} | {} | {} | {} | {:.1} s |",
         node.episodes.len(),
         node.late_ticks,
-        wall.as_secs_f64()
+        report.robot_ticks(),
+        report.interventions(),
+        report.stopped_ticks(),
+        report.world_wall.unwrap_or_default().as_secs_f64()
     );
-    println!();
-    println!("{messages}");
+    if let Some(messages) = &report.messages {
+        println!();
+        println!("{messages}");
+    }
     println!();
     println!("Per-stage latency, p50 / p99 / max (us), over every robot's loop:");
-    for (robot, status) in &watch.statuses {
+    for (robot, status) in &report.statuses {
         let line: Vec<String> = status
             .latency
             .iter()
@@ -486,30 +340,40 @@ fn run_stack(args: &DemoArgs) -> Result<()> {
             .collect();
         println!("  {robot}: {}", line.join(", "));
     }
+}
 
+/// The first episode's pictures and `summary.json` under `--out`.
+fn write_outputs(
+    args: &DemoArgs,
+    task: &TaskConfig,
+    manifest: &hcswarm_bundle::Manifest,
+    report: &StackReport,
+    node: &SimNodeReport,
+) -> Result<()> {
     std::fs::create_dir_all(&args.out)
         .with_context(|| format!("creating {}", args.out.display()))?;
     let mut written = Vec::new();
-    if let Some(recording) = recording_of(&task, args.seed, &watch.frames) {
+    if let Some(recording) = recording_of(task, args.seed, &report.first_episode) {
         written.extend(write_pictures(
             &recording,
             &args.out,
-            &format!("{}-{agents}-stack", args.task),
+            &format!("{}-{}-stack", args.task, task.n_agents),
             args.picture_size,
         )?);
     }
+    let messages = report.messages.clone().unwrap_or_default();
     let summary = serde_json::json!({
         "task": args.task,
-        "agents": agents,
+        "agents": task.n_agents,
         "bundle": format!("{}/{}", manifest.name, manifest.version),
         "mode": if args.real_time { "real-time" } else { "lock-step" },
         "episodes": node.episodes.iter().map(|e| serde_json::json!({
             "episode": e.episode, "steps": e.steps, "success": e.success,
             "collisions": e.collisions, "late_ticks": e.late_ticks,
         })).collect::<Vec<_>>(),
-        "robot_ticks": ticks,
-        "interventions": interventions,
-        "stopped_robot_ticks": stopped,
+        "robot_ticks": report.robot_ticks(),
+        "interventions": report.interventions(),
+        "stopped_robot_ticks": report.stopped_ticks(),
         "messages": {
             "observations_sent": messages.observations_sent,
             "received_by_server": messages.received,
@@ -517,8 +381,8 @@ fn run_stack(args: &DemoArgs) -> Result<()> {
             "answered": messages.answered,
             "late_answers": messages.late_answers,
         },
-        "latency": watch.statuses.iter().map(|(r, s)| (r.clone(), s.latency.clone())).collect::<BTreeMap<_, _>>(),
-        "wall_s": wall.as_secs_f64(),
+        "latency": report.statuses.iter().map(|(r, s)| (r.clone(), s.latency.clone())).collect::<BTreeMap<_, _>>(),
+        "wall_s": report.world_wall.unwrap_or_default().as_secs_f64(),
     });
     let path = args.out.join("summary.json");
     std::fs::write(&path, serde_json::to_string_pretty(&summary)?)?;
@@ -526,56 +390,7 @@ fn run_stack(args: &DemoArgs) -> Result<()> {
     for p in written {
         println!("wrote {}", p.display());
     }
-    if let Some(wanted) = episodes
-        && (node.episodes.len() as u64) < wanted
-    {
-        bail!("only {} of {wanted} episodes ran", node.episodes.len());
-    }
-    if completed < node.episodes.len() {
-        bail!(
-            "{} of {} episodes were not completed within the episode limit",
-            node.episodes.len() - completed,
-            node.episodes.len()
-        );
-    }
     Ok(())
-}
-
-/// The run's message accounting, runtimes' and policy server's counters side by side.
-struct MessageAccount {
-    /// Observations the runtimes published (one per tick).
-    observations_sent: u64,
-    /// Observations the policy server decoded.
-    received: u64,
-    /// Observations the server dropped, by reason (only reasons that occurred).
-    dropped: BTreeMap<&'static str, u64>,
-    /// Actions the server published.
-    answered: u64,
-    /// Actions that reached their robot after the tick's deadline.
-    late_answers: u64,
-}
-
-impl std::fmt::Display for MessageAccount {
-    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        write!(
-            f,
-            "messages: {} observations sent, {} received by the policy server",
-            self.observations_sent, self.received
-        )?;
-        if !self.dropped.is_empty() {
-            let reasons: Vec<String> = self
-                .dropped
-                .iter()
-                .map(|(reason, n)| format!("{n} {reason}"))
-                .collect();
-            write!(f, " (dropped: {})", reasons.join(", "))?;
-        }
-        write!(
-            f,
-            ", {} answered, {} answers late",
-            self.answered, self.late_answers
-        )
-    }
 }
 
 /// The first episode as a [`Recording`], from the simulator's published states.
@@ -616,7 +431,7 @@ fn run_in_process(args: &DemoArgs) -> Result<()> {
     let mut pictures = Vec::new();
     for task in Task::ALL {
         let config = TaskConfig::new(task, agents);
-        let evaluation = evaluate(
+        let (report, recording) = evaluate(
             config,
             BuiltinPolicy::Local,
             true,
@@ -630,12 +445,11 @@ fn run_in_process(args: &DemoArgs) -> Result<()> {
                 task,
                 agents,
                 "local + safety",
-                &evaluation.stats,
-                evaluation.filter.as_ref()
+                &report.stats,
+                report.filter.as_ref()
             )
         );
-        let stats = evaluation.stats;
-        if let Some(rec) = evaluation.recording {
+        if let Some(rec) = recording {
             pictures.extend(write_pictures(
                 &rec,
                 &args.out,
@@ -643,7 +457,7 @@ fn run_in_process(args: &DemoArgs) -> Result<()> {
                 args.picture_size,
             )?);
         }
-        summary.push(serde_json::json!({ "task": task, "agents": agents, "policy": "local", "safety": true, "stats": stats, "filter": evaluation.filter }));
+        summary.push(serde_json::json!({ "task": task, "agents": agents, "policy": "local", "safety": true, "stats": report.stats, "filter": report.filter }));
     }
     let path = args.out.join("summary.json");
     std::fs::write(&path, serde_json::to_string_pretty(&summary)?)?;

@@ -2,9 +2,9 @@
 
 use anyhow::{Context, Result};
 use clap::Args;
-use hcswarm_adapters::epuck::{EmulatorConfig, EpuckEmulator, LinkLoss};
 use hcswarm_core::Task;
 use hcswarm_sim::TaskConfig;
+use hcswarm_sim_node::{EmulatorConfig, EpuckEmulator, LinkLoss};
 use std::net::IpAddr;
 use std::time::Duration;
 

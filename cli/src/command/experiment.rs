@@ -1,5 +1,5 @@
-//! `hcswarm experiment`: the comparison of docs/training.md ("Results"), a thin shell over
-//! `hcswarm_experiment`.
+//! `hcswarm experiment`: the comparisons of docs/training.md
+//! ("Experiments (`hcswarm experiment`)"), a thin shell over `hcswarm_experiment`.
 
 use super::train::{progress_reporter, train_device};
 use anyhow::{Result, bail};

@@ -3,8 +3,8 @@
 use anyhow::{Context, Result, bail};
 use clap::{Args, Subcommand};
 use hcswarm_bundle::fixtures::{FixtureSpec, write_fixture_bundle};
-use hcswarm_bundle::read_bundle;
 use hcswarm_core::Task;
+use hcswarm_policy_server::client::upload_request;
 use std::path::PathBuf;
 
 #[derive(Args, Debug)]
@@ -85,7 +85,7 @@ pub fn run(args: ModelsArgs) -> Result<()> {
     let body = match args.command {
         ModelsCommand::List => answer(client.get(format!("{base}/v2/repository/index")).send())?,
         ModelsCommand::Push { dir, activate } => {
-            answer(push_request(&client, base, &args.token, &dir, activate)?.send())?
+            answer(upload_request(&client, base, &args.token, &dir, activate)?.send())?
         }
         ModelsCommand::Activate {
             name,
@@ -136,38 +136,4 @@ pub fn run(args: ModelsArgs) -> Result<()> {
         println!("{}", serde_json::to_string_pretty(&body)?);
     }
     Ok(())
-}
-
-/// The upload of the bundle in `dir` to the admin API at `base` (activated on arrival when
-/// `activate`).
-pub fn push_request(
-    client: &reqwest::blocking::Client,
-    base: &str,
-    token: &str,
-    dir: &std::path::Path,
-    activate: bool,
-) -> Result<reqwest::blocking::RequestBuilder> {
-    let bundle =
-        read_bundle(dir).with_context(|| format!("reading the bundle in {}", dir.display()))?;
-    let manifest = std::fs::read(dir.join("manifest.json"))?;
-    let mut form = reqwest::blocking::multipart::Form::new().part(
-        "manifest.json",
-        reqwest::blocking::multipart::Part::bytes(manifest).file_name("manifest.json"),
-    );
-    for (name, bytes) in bundle.files {
-        form = form.part(
-            name.clone(),
-            reqwest::blocking::multipart::Part::bytes(bytes).file_name(name),
-        );
-    }
-    let m = &bundle.manifest;
-    Ok(client
-        .post(format!(
-            "{}/v2/repository/models/{}/versions/{}?activate={activate}",
-            base.trim_end_matches('/'),
-            m.name,
-            m.version
-        ))
-        .bearer_auth(token)
-        .multipart(form))
 }

@@ -138,27 +138,27 @@ pub fn run(args: RuntimeArgs) -> Result<()> {
     let session = hcswarm_transport::open_session(&base.zenoh)
         .map_err(|e| anyhow::anyhow!("opening the Zenoh session: {e}"))?;
     let swarm = base.swarm.clone();
-    let adapter = |session: &zenoh::Session,
-                   config: &RuntimeConfig|
-     -> std::result::Result<Box<dyn RobotAdapter>, String> {
-        match args.adapter {
-            AdapterKind::Sim => Ok(Box::new(
-                SimAdapter::with_express(session, &swarm, &config.robot, config.express)
-                    .map_err(|e| format!("connecting to the simulator node: {e}"))?,
-            )),
-            AdapterKind::Epuck => {
-                let index = robots.iter().position(|r| *r == config.robot).unwrap_or(0);
-                let mut epuck = EpuckConfig::new(&addresses[index]);
-                epuck.bodies = BodyMap(args.bodies.iter().cloned().collect());
-                epuck.target = args.target;
-                epuck.team = args.team.clone();
-                Ok(Box::new(
-                    EpuckAdapter::new(session, &swarm, &config.robot, &config.task, &epuck)
-                        .map_err(|e| format!("starting the e-puck adapter: {e}"))?,
-                ))
+    let adapter =
+        |runtime: &hcswarm_runtime::Runtime| -> std::result::Result<Box<dyn RobotAdapter>, String> {
+            let (session, config) = (runtime.session(), runtime.config());
+            match args.adapter {
+                AdapterKind::Sim => Ok(Box::new(
+                    SimAdapter::with_express(session, &swarm, &config.robot, config.express)
+                        .map_err(|e| format!("connecting to the simulator node: {e}"))?,
+                )),
+                AdapterKind::Epuck => {
+                    let index = robots.iter().position(|r| *r == config.robot).unwrap_or(0);
+                    let mut epuck = EpuckConfig::new(&addresses[index]);
+                    epuck.bodies = BodyMap(args.bodies.iter().cloned().collect());
+                    epuck.target = args.target;
+                    epuck.team = args.team.clone();
+                    Ok(Box::new(
+                        EpuckAdapter::new(session, &swarm, &config.robot, &config.task, &epuck)
+                            .map_err(|e| format!("starting the e-puck adapter: {e}"))?,
+                    ))
+                }
             }
-        }
-    };
+        };
     let outcomes = hcswarm_runtime::run_fleet(&session, configs, adapter, &stop);
     let mut failed = 0;
     for outcome in &outcomes {

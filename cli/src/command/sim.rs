@@ -4,8 +4,8 @@ use anyhow::{Context, Result};
 use clap::{Args, ValueEnum};
 use hcswarm_core::Task;
 use hcswarm_sim::{
-    Env, EpisodeStats, FilterCounts, LocalPolicy, OraclePolicy, RandomPolicy, Recording, SafeTeam,
-    TaskConfig, TeamPolicy, run_episode, safety_config,
+    EpisodeStats, EvalReport, FilterCounts, LocalPolicy, OraclePolicy, RandomPolicy, Recording,
+    TaskConfig, TeamPolicy, evaluate_recorded,
 };
 use std::path::{Path, PathBuf};
 
@@ -79,17 +79,9 @@ pub struct SimArgs {
     pub json: bool,
 }
 
-/// Figures of one evaluation.
-pub struct Evaluation {
-    pub stats: EpisodeStats,
-    /// What the filters did, when the run went through them.
-    pub filter: Option<FilterCounts>,
-    /// The first episode, when asked for.
-    pub recording: Option<Recording>,
-}
-
-/// Runs `episodes` episodes from `seed` (the same starts for every policy and either way)
-/// with or without each robot's safety filter.
+/// Runs `episodes` episodes of a built-in policy from `seed` (the same starts for every
+/// policy and either way), with or without each robot's safety filter, recording the first
+/// when `record` is set.
 pub fn evaluate(
     config: TaskConfig,
     policy: BuiltinPolicy,
@@ -97,26 +89,18 @@ pub fn evaluate(
     episodes: usize,
     seed: u64,
     record: bool,
-) -> Result<Evaluation> {
-    let mut env = Env::new(config, seed).context("building the simulator")?;
-    let mut safe = SafeTeam::new(policy.build(seed), safety_config(env.config()));
-    let mut plain = policy.build(seed);
-    let team: &mut dyn TeamPolicy = if filtered { &mut safe } else { plain.as_mut() };
-    let mut recording = record.then(|| Recording::new(&env));
-    let mut infos = Vec::with_capacity(episodes);
-    for episode in 0..episodes {
-        let rec = if episode == 0 {
-            recording.as_mut()
-        } else {
-            None
-        };
-        infos.push(run_episode(&mut env, team, rec));
-    }
-    Ok(Evaluation {
-        stats: EpisodeStats::from_episodes(&infos),
-        filter: filtered.then_some(safe.filter.counts),
-        recording,
-    })
+) -> Result<(EvalReport, Option<Recording>)> {
+    let mut team = policy.build(seed);
+    evaluate_recorded(
+        team.as_mut(),
+        policy.name(),
+        config,
+        episodes,
+        seed,
+        filtered,
+        record,
+    )
+    .context("building the simulator")
 }
 
 /// Writes `NAME.gif`, `NAME-trajectory.svg` and `NAME-last.png` under `dir`.
@@ -181,8 +165,8 @@ pub fn run(args: SimArgs) -> Result<()> {
                     "policy": args.policy.name(),
                     "safety": filtered,
                     "seed": args.seed,
-                    "stats": e.stats,
-                    "filter": e.filter,
+                    "stats": e.0.stats,
+                    "filter": e.0.filter,
                 })
             })
             .collect();
@@ -196,12 +180,18 @@ pub fn run(args: SimArgs) -> Result<()> {
             }
             println!(
                 "{}",
-                table_row(args.task, args.agents, &name, &e.stats, e.filter.as_ref())
+                table_row(
+                    args.task,
+                    args.agents,
+                    &name,
+                    &e.0.stats,
+                    e.0.filter.as_ref()
+                )
             );
         }
     }
     for (_, e) in &runs {
-        if let (Some(dir), Some(rec)) = (&args.record, &e.recording) {
+        if let (Some(dir), Some(rec)) = (&args.record, &e.1) {
             let name = format!("{}-{}", args.task, args.agents);
             for path in write_pictures(rec, dir, &name, args.picture_size)? {
                 eprintln!("wrote {}", path.display());

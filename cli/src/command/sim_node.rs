@@ -2,9 +2,9 @@
 
 use anyhow::{Context, Result};
 use clap::Args;
-use hcswarm_adapters::{SimNode, SimNodeConfig, SimNodeReport, StepMode};
 use hcswarm_core::Task;
 use hcswarm_sim::TaskConfig;
+use hcswarm_sim_node::{SimNode, SimNodeConfig, SimNodeReport, StepMode};
 use std::time::Duration;
 
 #[derive(Args, Debug)]

@@ -6,9 +6,10 @@ use burn::tensor::Device;
 use clap::Args;
 use hcswarm_core::Task;
 use hcswarm_experiment::{bundle_policy, plot_runs};
+use hcswarm_sim::{EvalReport, evaluate, evaluate_recorded};
 use hcswarm_sim::{TaskConfig, TeamPolicy};
 use hcswarm_train::checkpoint::{CHECKPOINT_FILE, Checkpoint};
-use hcswarm_train::eval::{CheckpointPolicy, EvalReport, evaluate, evaluate_recorded};
+use hcswarm_train::eval::CheckpointPolicy;
 use hcswarm_train::export::{BundleId, export_bundle};
 use hcswarm_train::{Algorithm, TrainConfig, UpdateMetrics};
 use indicatif::{ProgressBar, ProgressStyle};
@@ -17,7 +18,7 @@ use std::path::PathBuf;
 
 #[derive(Args, Debug)]
 pub struct TrainArgs {
-    /// TOML file of hyper-parameters (docs/training.md lists every key and its default);
+    /// TOML file of hyper-parameters (`hcswarm train --print-config` prints every key and its default);
     /// the flags below override it.
     #[arg(long)]
     pub config: Option<PathBuf>,

@@ -2,7 +2,7 @@
 
 use anyhow::{Context, Result};
 use clap::Args;
-use hcswarm_core::{SceneMsg, Task, WIRE_VERSION};
+use hcswarm_core::{SceneMsg, Task};
 use hcswarm_sim::{Scene, TaskConfig};
 use hcswarm_transport::open_session;
 use hcswarm_view::{AdminLink, View, ViewConfig};
@@ -42,22 +42,8 @@ pub fn read_token(path: &Path) -> Result<String> {
 }
 
 /// The scene of `config`'s task as the simulator would send it (no target region).
-pub fn scene_of(config: &TaskConfig, robots: Vec<String>) -> Result<SceneMsg> {
-    let scene = Scene::for_task(config, None);
-    Ok(SceneMsg {
-        wire: WIRE_VERSION,
-        episode: 0,
-        stamp_ns: 0,
-        task: config.task,
-        half_extent: scene.half_extent,
-        obstacles: scene.obstacles,
-        target: None,
-        sensing_radius: scene.sensing_radius,
-        robot_radius: config.calibration.body_radius_m,
-        robots,
-        seed: 0,
-        config_json: serde_json::to_string(config)?,
-    })
+pub fn scene_of(config: &TaskConfig, robots: Vec<String>) -> SceneMsg {
+    Scene::for_task(config, None).message(config, robots)
 }
 
 /// The view's admin link from the flags.
@@ -73,7 +59,7 @@ pub fn run(args: ViewArgs) -> Result<()> {
     config.admin = admin_link(args.admin_url.clone(), args.admin_token_file.as_deref())?;
     if let Some(task) = args.task {
         let task = TaskConfig::new(task, args.agents);
-        config.scene = Some(scene_of(&task, Vec::new())?);
+        config.scene = Some(scene_of(&task, Vec::new()));
     }
     let session =
         open_session(&args.zenoh.endpoints()).map_err(|e| anyhow::anyhow!("zenoh: {e}"))?;

@@ -9,6 +9,10 @@ use std::process::{Command, Stdio};
 use std::sync::mpsc;
 use std::time::{Duration, Instant};
 
+/// What a process prints, on a line of its own, for each Zenoh endpoint it listens on once
+/// bound (`hcswarm policy-server`, `hcswarm zenoh-router`, `hcswarm sim-node`).
+pub const ZENOH_LISTENING: &str = "zenoh listening on ";
+
 /// A child process, its stdout and stderr lines collected (ANSI colours stripped); killed
 /// on drop, so a failing test leaves nothing running.
 pub struct Proc {
@@ -87,6 +91,45 @@ impl Proc {
         self.seen.iter().find(|l| l.contains(text)).unwrap().clone()
     }
 
+    /// The first word after `marker` on the first line that has it, waiting at most `secs`
+    /// (e.g. the address after `admin API on http://`).
+    pub fn word_after(&mut self, marker: &str, secs: u64) -> String {
+        let find = |lines: &[String]| {
+            lines.iter().find_map(|l| {
+                let rest = &l[l.find(marker)? + marker.len()..];
+                let word = rest
+                    .split(|c: char| c.is_whitespace() || c == ',' || c == ';')
+                    .next()?;
+                (!word.is_empty()).then(|| word.to_owned())
+            })
+        };
+        self.wait_until(&format!("a line with {marker:?}"), secs, |l| {
+            find(l).is_some()
+        });
+        find(&self.seen).unwrap()
+    }
+
+    /// The Zenoh endpoint with `scheme` (`tcp`, `tls`) it listens on, from the line
+    /// `zenoh listening on <endpoint>` it prints for each endpoint it has bound, waiting at
+    /// most `secs`: a process told to listen on port 0 says which port it got, so no test
+    /// looks for a free port and hopes it stays free.
+    pub fn zenoh_endpoint(&mut self, scheme: &str, secs: u64) -> String {
+        let prefix = format!("{scheme}/");
+        let find = |lines: &[String]| {
+            lines.iter().find_map(|l| {
+                let rest = &l[l.find(ZENOH_LISTENING)? + ZENOH_LISTENING.len()..];
+                let endpoint = rest.split_whitespace().next()?.trim_end_matches(',');
+                endpoint.starts_with(&prefix).then(|| endpoint.to_owned())
+            })
+        };
+        self.wait_until(
+            &format!("a line {ZENOH_LISTENING:?} with a {prefix} endpoint"),
+            secs,
+            |l| find(l).is_some(),
+        );
+        find(&self.seen).unwrap()
+    }
+
     /// Sends `signal` (`-INT`, `-KILL`, ...); whether `kill` succeeded.
     pub fn signal(&self, signal: &str) -> bool {
         Command::new("kill")
@@ -102,8 +145,17 @@ impl Proc {
             assert!(Instant::now() < deadline, "it did not exit in {secs} s");
             std::thread::sleep(Duration::from_millis(50));
         }
-        std::thread::sleep(Duration::from_millis(200));
-        self.pump();
+        // Its last lines may still be on their way through the reader threads: they are all
+        // in once both threads have met the end of their pipe and hung up. A process that
+        // left a child of its own holding a pipe open gets 10 s more, then what came.
+        let drained = Instant::now() + Duration::from_secs(10);
+        loop {
+            let left = drained.saturating_duration_since(Instant::now());
+            match self.lines.recv_timeout(left) {
+                Ok(line) => self.seen.push(line),
+                Err(_) => break,
+            }
+        }
         std::mem::take(&mut self.seen)
     }
 }

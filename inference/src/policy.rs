@@ -105,12 +105,10 @@ impl BundlePolicy {
         // HAPPO bundles have one actor per agent index: robot i is inferred by actor i.
         let per_index = self.engine.actor_count() > 1;
         let mut failure = None;
-        let groups: Vec<std::ops::Range<usize>> = if per_index {
-            (0..n).map(|i| i..i + 1).collect()
-        } else {
-            vec![0..n]
-        };
-        for robots in groups {
+        // One group of robots per actor: each robot alone, or the whole team.
+        let size = if per_index { 1 } else { n.max(1) };
+        for first in (0..n).step_by(size) {
+            let robots = first..(first + size).min(n);
             self.obs.clear();
             self.history.clear();
             for i in robots.clone() {

@@ -3,7 +3,7 @@
 //!
 //! - [`PolicyServer::start`] opens the repository, activates the start-up bundle, joins
 //!   Zenoh, starts the inference worker and serves the admin API.
-//! - [`Engine`] (`hcswarm_inference`'s): a loaded bundle (tract), checked against the
+//! - [`Engine`](hcswarm_inference::Engine): a loaded bundle (tract), checked against the
 //!   bundle contract.
 //! - [`Repository`]: bundles on disk, crash-safe.
 //! - [`admin::router`]: the axum router, testable without a socket.

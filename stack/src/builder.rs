@@ -69,6 +69,9 @@ pub const SESSION_PER_ROBOT_UP_TO: usize = 10;
 
 type RuntimeTweak = Arc<dyn Fn(&mut RuntimeConfig) + Send + Sync>;
 
+/// A change to a part's configuration, applied once at start.
+type Tweak<T> = Box<dyn FnOnce(&mut T)>;
+
 /// Composes a swarm; [`StackBuilder::start`] runs it.
 pub struct StackBuilder {
     swarm: String,
@@ -88,8 +91,8 @@ pub struct StackBuilder {
     adapter: Option<AdapterFactory>,
     extra_robots: Vec<(String, AdapterFactory)>,
     tune_runtime: Vec<RuntimeTweak>,
-    tune_server: Vec<Box<dyn FnOnce(&mut ServerConfig)>>,
-    tune_node: Vec<Box<dyn FnOnce(&mut SimNodeConfig)>>,
+    tune_server: Vec<Tweak<ServerConfig>>,
+    tune_node: Vec<Tweak<SimNodeConfig>>,
     view: Option<ViewConfig>,
     record: Option<PathBuf>,
     on_episode: Option<EpisodeCallback>,

@@ -1,6 +1,6 @@
 //! Helpers for hcswarm's end-to-end tests and closed-loop benchmarks.
 //!
-//! - [`reference`]: the safety filter's constraints derived from its documentation,
+//! - [`reference`](mod@reference): the safety filter's constraints derived from its documentation,
 //!   independently of its code, with an exact 2-D solver to check it against.
 //! - [`fuzz`]: the bodies of the fuzz targets in `fuzz/`, which the corpus regression
 //!   test runs too.

@@ -23,7 +23,7 @@ pub struct TrainArgs {
     #[arg(long)]
     pub config: Option<PathBuf>,
     /// Algorithm: mappo, happo (one actor per agent index) or hcmarl (MAPPO with the
-    /// hierarchical consensus; its keys are under [consensus] in --config) [default: mappo].
+    /// hierarchical consensus; its keys are under `[consensus]` in --config) [default: mappo].
     #[arg(long)]
     pub algo: Option<Algorithm>,
     /// Task: predator-prey, rendezvous or navigation [default: rendezvous].

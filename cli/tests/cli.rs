@@ -38,7 +38,9 @@ fn every_subcommand_documents_its_defaults() {
     ] {
         // Every nested subcommand must build (clap checks argument names when it does).
         if sub == "models" {
-            for nested in ["list", "push", "activate", "rollback", "delete", "fixture"] {
+            for nested in [
+                "list", "push", "activate", "rollback", "delete", "import", "fixture",
+            ] {
                 let out = hcswarm(&[sub, nested, "--help"]);
                 assert!(
                     out.status.success(),
@@ -317,6 +319,82 @@ fn demo_in_process_writes_every_task() {
     let summary: serde_json::Value =
         serde_json::from_slice(&std::fs::read(dir.path().join("summary.json")).unwrap()).unwrap();
     assert_eq!(summary.as_array().unwrap().len(), 3);
+}
+
+#[test]
+fn models_import_takes_an_onnx_actor_and_refuses_one_of_another_task() {
+    let dir = tempfile::tempdir().unwrap();
+    let fixture = dir.path().join("fixture");
+    let out = hcswarm(&[
+        "models",
+        "fixture",
+        "--out",
+        fixture.to_str().unwrap(),
+        "--task",
+        "rendezvous",
+        "--no-consensus",
+    ]);
+    assert_success(&out);
+    let actor = fixture.join("actor.onnx");
+    let imported = dir.path().join("imported");
+    let out = hcswarm(&[
+        "models",
+        "import",
+        actor.to_str().unwrap(),
+        "--task",
+        "rendezvous",
+        "--name",
+        "from-onnx",
+        "--out",
+        imported.to_str().unwrap(),
+        "--agents",
+        "3",
+    ]);
+    assert_success(&out);
+    let manifest: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(imported.join("manifest.json")).unwrap()).unwrap();
+    assert_eq!(manifest["name"], "from-onnx");
+    assert_eq!(manifest["algorithm"], "mappo");
+    assert_eq!(manifest["hyperparameters"]["agents"], 3);
+    assert_eq!(
+        manifest["files"]["actor.onnx"],
+        hcswarm_sha256(&std::fs::read(&actor).unwrap())
+    );
+    // The same actor for Navigation: its observation is another size, refused with the
+    // size the task needs, and nothing written.
+    let refused = dir.path().join("refused");
+    let out = hcswarm(&[
+        "models",
+        "import",
+        actor.to_str().unwrap(),
+        "--task",
+        "navigation",
+        "--name",
+        "x",
+        "--out",
+        refused.to_str().unwrap(),
+    ]);
+    assert!(!out.status.success());
+    assert!(stderr(&out).contains("the task needs"), "{}", stderr(&out));
+    assert!(!refused.join("manifest.json").exists());
+}
+
+/// The SHA-256 of `bytes` as a manifest records it, by the `sha256sum` tool.
+fn hcswarm_sha256(bytes: &[u8]) -> String {
+    use std::io::Write;
+    let mut child = std::process::Command::new("sha256sum")
+        .stdin(std::process::Stdio::piped())
+        .stdout(std::process::Stdio::piped())
+        .spawn()
+        .unwrap();
+    child.stdin.take().unwrap().write_all(bytes).unwrap();
+    let out = child.wait_with_output().unwrap();
+    String::from_utf8(out.stdout)
+        .unwrap()
+        .split_whitespace()
+        .next()
+        .unwrap()
+        .to_owned()
 }
 
 #[test]

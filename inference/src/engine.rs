@@ -60,9 +60,9 @@ struct States {
 }
 
 /// Shape of a graph input or output as the ONNX file declares it: `None` for a symbolic dim.
-type DeclaredShape = Vec<Option<i64>>;
+pub(crate) type DeclaredShape = Vec<Option<i64>>;
 
-fn declared(model: &ModelProto, outputs: bool) -> Vec<(String, i32, DeclaredShape)> {
+pub(crate) fn declared(model: &ModelProto, outputs: bool) -> Vec<(String, i32, DeclaredShape)> {
     let Some(graph) = &model.graph else {
         return vec![];
     };

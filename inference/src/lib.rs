@@ -5,6 +5,7 @@
 //!   contract (inputs, outputs, shapes) and by a trial inference, run on a batch.
 //! - [`BundlePolicy`]: a bundle acting for a whole team, each robot's history kept by the
 //!   policy server's rule (`hcswarm_core::ObservationHistory`).
+//! - [`import::import_bundle`]: ONNX graphs exported elsewhere (PyTorch) into a bundle.
 //!
 //! ```
 //! use hcswarm_bundle::fixtures::{FixtureSpec, write_fixture_bundle};
@@ -26,6 +27,7 @@
 //! of Zenoh, HTTP or the simulator.
 
 mod engine;
+pub mod import;
 mod policy;
 
 pub use engine::{BatchInput, BatchOutput, Engine, EngineError, MAX_BATCH};

@@ -206,6 +206,16 @@ impl BatchedEnv {
         &self.envs
     }
 
+    /// Starts every environment's next episode now, as if each had just ended (their
+    /// streams go on): the Python package's reset after a cut episode.
+    pub fn restart_all(&mut self) {
+        for env in &mut self.envs {
+            env.reset();
+        }
+        self.infos.iter_mut().for_each(|i| *i = None);
+        self.observe_all();
+    }
+
     /// Steps every environment with `actions` (`[B, N, 2]`, in [-1, 1]) and resets those
     /// whose episode ended.
     pub fn step(&mut self, actions: &[f32]) -> Result<(), crate::SimError> {

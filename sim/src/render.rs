@@ -211,6 +211,20 @@ impl Recording {
         Some(out)
     }
 
+    /// Frame `index` as `size` x `size` RGB pixels, row-major (the Python package's
+    /// `render`).
+    pub fn frame_rgb(&self, index: usize, size: u32) -> Option<Vec<u8>> {
+        let pixmap = self.frame_pixmap(index, size)?;
+        // The background is opaque and every shape is drawn over it: alpha is 255.
+        Some(
+            pixmap
+                .data()
+                .chunks_exact(4)
+                .flat_map(|p| [p[0], p[1], p[2]])
+                .collect(),
+        )
+    }
+
     /// Frame `index` rasterised to a square pixmap `size` pixels wide.
     pub fn frame_pixmap(&self, index: usize, size: u32) -> Option<Pixmap> {
         let frame = self.frames.get(index)?;

@@ -4,6 +4,7 @@ mod chaos;
 mod epuck;
 mod fleet;
 mod fuzz_corpus;
+mod python_parity;
 mod record;
 mod safety_closed_loop;
 mod safety_properties;

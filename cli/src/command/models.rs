@@ -4,6 +4,7 @@ use anyhow::{Context, Result, bail};
 use clap::{Args, Subcommand};
 use hcswarm_bundle::fixtures::{FixtureSpec, write_fixture_bundle};
 use hcswarm_core::Task;
+use hcswarm_inference::import::{ImportSpec, import_bundle};
 use hcswarm_policy_server::client::upload_request;
 use std::path::PathBuf;
 
@@ -49,6 +50,41 @@ pub enum ModelsCommand {
         name: String,
         #[arg(value_name = "VERSION")]
         bundle_version: String,
+    },
+    /// Turn ONNX graphs exported elsewhere (`torch.onnx.export`) into a validated bundle:
+    /// input and output names and shapes, opset and operators checked, the bundle loaded and
+    /// tried as the policy server loads it, manifest and checksums written (the Python
+    /// package's `hcswarm.import_bundle` adds a parity run against onnxruntime; docs/python.md).
+    Import {
+        /// The actor: input `obs` [batch, obs_dim] (and `consensus` [batch, C]), output
+        /// `action` [batch, 2] in [-1, 1].
+        actor: PathBuf,
+        /// HC-MARL's consensus model: input `obs_history` [batch, H, obs_dim], outputs
+        /// `consensus` [batch, C] and `classes` [batch, layers] (int64).
+        #[arg(long)]
+        consensus: Option<PathBuf>,
+        /// The task the policy was trained on.
+        #[arg(long)]
+        task: Task,
+        /// Bundle name.
+        #[arg(long)]
+        name: String,
+        #[arg(long, default_value = "1")]
+        bundle_version: String,
+        /// Directory to write the bundle into.
+        #[arg(long)]
+        out: PathBuf,
+        /// The team size it was trained for: recorded, and sizes the encoder's arena (the
+        /// default arena grows beyond 10 robots) [default: 3].
+        #[arg(long)]
+        agents: Option<usize>,
+        /// Classes per consensus layer, recorded in the manifest (the model holds them).
+        #[arg(long, default_value_t = 4)]
+        classes: usize,
+        /// Steps between a consensus layer's observations, recorded in the manifest [default:
+        /// what the graph's history implies, (H - 1) / (layers - 1)].
+        #[arg(long)]
+        stride: Option<usize>,
     },
     /// Write an untrained bundle with seeded weights (for trying the server; its actions mean nothing).
     Fixture {
@@ -115,6 +151,37 @@ pub fn run(args: ModelsArgs) -> Result<()> {
                 .bearer_auth(&args.token)
                 .send(),
         )?,
+        ModelsCommand::Import {
+            actor,
+            consensus,
+            task,
+            name,
+            bundle_version: version,
+            out,
+            agents,
+            classes,
+            stride,
+        } => {
+            let spec = ImportSpec {
+                task,
+                name,
+                version,
+                actor,
+                consensus,
+                classes,
+                stride,
+                agents,
+                encoder: hcswarm_sim::TaskConfig::new(task, agents.unwrap_or(3)).encoder(),
+                sample_observation: None,
+            };
+            let imported = import_bundle(&spec, &out).context("importing the bundle")?;
+            let m = &imported.manifest;
+            serde_json::json!({
+                "written": imported.dir, "name": m.name, "version": m.version,
+                "algorithm": m.algorithm, "task": m.task, "history": m.history,
+                "onnx_opset": m.onnx_opset, "files": m.files,
+            })
+        }
         ModelsCommand::Fixture {
             out,
             task,

@@ -97,22 +97,20 @@ pub fn express_for(robots: usize) -> bool {
 /// microseconds, before the message is dropped.
 pub const DROP_WAIT_US: u64 = 5_000;
 
-/// Longest a peer's `open` waits for the mesh it joins, in milliseconds ([`zenoh_config`]).
-pub const PEER_START_DELAY_MS: u64 = 3_000;
-
 /// A Zenoh configuration for `endpoints`.
 pub fn zenoh_config(endpoints: &ZenohEndpoints) -> zenoh::Result<zenoh::Config> {
     let mut config = zenoh::Config::default();
     match endpoints.mode {
         SessionMode::Peer => {
             config.insert_json5("mode", "\"peer\"")?;
-            // A peer's `open` returns once it has connected to every peer it was given or
-            // learnt of by gossip and exchanged declarations, or after this delay with a
-            // warning (Zenoh's default is 500 ms, which a swarm of sessions opening at once
-            // on a busy 2-core host overran: the demo warned twice). It returns as soon as
-            // the mesh is complete, so a longer bound costs only a peer whose hub is not
-            // up yet, which waits this long once.
-            config.insert_json5("scouting/delay", &PEER_START_DELAY_MS.to_string())?;
+            // A peer's `open` returns at once rather than waiting (up to `scouting/delay`,
+            // with a warning when the mesh is still incomplete then) for every peer it was
+            // given or learnt of by gossip to connect and send its declarations: no part of
+            // hcswarm relies on that wait (a runtime waits for a policy server's subscriber,
+            // the simulator node for every robot's, the tests for a publisher's match), and
+            // the wait, which concurrent session starts on a busy host overran, only
+            // delayed the start and warned.
+            config.insert_json5("open/return_conditions/connect_scouted", "false")?;
         }
         SessionMode::Client => {
             if !endpoints.listen.is_empty() {
